@@ -1,0 +1,227 @@
+"""Rasterization: screen-space triangles to fragments.
+
+Hard mode (SPEC.md, Rasterization): pixel centres at integer (x, y), (0, 0) upper-left;
+a pixel is covered when the three edge functions agree in sign (either winding), with a
+top-left rule for samples exactly on an edge; a z-buffer starting at MAXINT (here 1.0)
+keeps a fragment when its z is strictly less, so on equal z the earlier triangle wins.
+
+Cost grows with what is on screen, not with pixels x triangles: each triangle is binned
+into the square tiles its pixel bounding box touches, and only those (triangle, tile)
+pairs are evaluated. The pairs live in a static-size list (``capacity``) so that shapes
+stay fixed under jit; pairs past the capacity are counted in ``Fragments.overflow``, never
+dropped silently (``render`` raises on overflow).
+"""
+
+from __future__ import annotations
+
+import math
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+from jaxtyping import Array, Float, Int
+
+DEFAULT_TILE = 4
+
+
+class Fragments(eqx.Module):
+    """What rasterization hands to shading: K candidate fragments per pixel.
+
+    tri:        (H, W, K) int32 triangle index; T (one past the last) where there is none.
+    weight:     (H, W, K) how much each fragment contributes to the pixel (hard: 0 or 1).
+    bary:       (H, W, K, 3) screen-space barycentrics: the plane-equation interpolation
+                weights of the triangle's three vertices at the pixel centre.
+    depth:      (H, W, K) normalised screen z of the fragment, in [0, 1).
+    background: (H, W) weight of the background colour (hard: 1 where nothing is drawn).
+    overflow:   () int32 number of (triangle, tile) pairs that did not fit the capacity.
+    """
+
+    tri: Int[Array, "h w k"]
+    weight: Float[Array, "h w k"]
+    bary: Float[Array, "h w k 3"]
+    depth: Float[Array, "h w k"]
+    background: Float[Array, "h w"]
+    overflow: Int[Array, ""]
+
+
+class _Setup(eqx.Module):
+    """Per-triangle rasterization set-up (all (T, ...))."""
+
+    x: Array  # (T, 3) screen x of the vertices
+    y: Array
+    z: Array
+    area2: Array  # (T,) twice the signed screen area
+    valid: Array  # (T,) drawn at all: in front, not degenerate, touches the image
+    tile_lo: Array  # (T, 2) first tile (tx, ty) of the pixel bounding box
+    tile_span: Array  # (T, 2) number of tiles in x and y
+    n_tiles: Array  # (T,) tiles touched (0 for invalid triangles)
+
+
+# Edge k is opposite vertex k: it runs from vertex _A[k] to vertex _B[k].
+_A = (1, 2, 0)
+_B = (2, 0, 1)
+
+
+def _setup(screen, in_front, width, height, tile) -> _Setup:
+    x, y, z = screen[..., 0], screen[..., 1], screen[..., 2]
+    area2 = (x[:, 1] - x[:, 0]) * (y[:, 2] - y[:, 0]) - (x[:, 2] - x[:, 0]) * (y[:, 1] - y[:, 0])
+    # Pixel centres that can be inside: ceil(min) .. floor(max), clipped to the image.
+    lo_x = jnp.maximum(jnp.ceil(jnp.min(x, axis=1)), 0)
+    hi_x = jnp.minimum(jnp.floor(jnp.max(x, axis=1)), width - 1)
+    lo_y = jnp.maximum(jnp.ceil(jnp.min(y, axis=1)), 0)
+    hi_y = jnp.minimum(jnp.floor(jnp.max(y, axis=1)), height - 1)
+    finite = jnp.all(jnp.isfinite(screen), axis=(1, 2))
+    # Zero-area triangles cover nothing: their edge functions vanish everywhere.
+    valid = in_front & finite & (area2 != 0) & (lo_x <= hi_x) & (lo_y <= hi_y)
+    # Clip before the integer cast so that huge coordinates cannot overflow it.
+    lo = jnp.stack([jnp.clip(lo_x, 0, width - 1), jnp.clip(lo_y, 0, height - 1)], -1)
+    hi = jnp.stack([jnp.clip(hi_x, 0, width - 1), jnp.clip(hi_y, 0, height - 1)], -1)
+    tile_lo = (lo // tile).astype(jnp.int32)
+    tile_span = (hi // tile).astype(jnp.int32) - tile_lo + 1
+    n_tiles = jnp.where(valid, tile_span[:, 0] * tile_span[:, 1], 0)
+    return _Setup(x, y, z, area2, valid, tile_lo, tile_span, n_tiles)
+
+
+def count_pairs(screen, in_front, width: int, height: int, tile: int = DEFAULT_TILE):
+    """Number of (triangle, tile) pairs the hard rasterizer will evaluate."""
+    return jnp.sum(_setup(screen, in_front, width, height, tile).n_tiles)
+
+
+def default_capacity(n_pairs: int) -> int:
+    """Capacity for a pair count: the next power of two (at least 256), so that scenes
+    of similar size share one compiled program."""
+    return max(256, 1 << max(0, math.ceil(math.log2(max(1, int(n_pairs))))))
+
+
+def _edges(s: _Setup, tri, ox, oy):
+    """Oriented edge functions of triangles ``tri`` relative to tile origins (ox, oy).
+
+    Returns (A, B, E0): E(px, py) = E0 + A (px - ox) + B (py - oy), positive inside, for
+    each of the 3 edges. Each edge is first evaluated in a canonical direction (from its
+    endpoint with the smaller (y, x)), so the two triangles sharing an edge compute exactly
+    negated values and the top-left rule gives every sample on it to exactly one of them.
+    """
+    X, Y = s.x[tri], s.y[tri]
+    xa, ya = X[:, _A], Y[:, _A]
+    xb, yb = X[:, _B], Y[:, _B]
+    swap = (ya > yb) | ((ya == yb) & (xa > xb))
+    xu, yu = jnp.where(swap, xb, xa), jnp.where(swap, yb, ya)
+    xv, yv = jnp.where(swap, xa, xb), jnp.where(swap, ya, yb)
+    A_c = yu - yv
+    B_c = xv - xu
+    E0_c = A_c * (ox[:, None] - xu) + B_c * (oy[:, None] - yu)
+    orient = jnp.sign(s.area2[tri])[:, None] * jnp.where(swap, -1, 1).astype(X.dtype)
+    return A_c * orient, B_c * orient, E0_c * orient
+
+
+def _pairs(s: _Setup, capacity: int, tile: int):
+    """The (triangle, tile) pair list: triangle index, tile origin, live flag, overflow."""
+    ends = jnp.cumsum(s.n_tiles)
+    total = ends[-1]
+    p = jnp.arange(capacity, dtype=jnp.int32)
+    # Pair p belongs to the triangle whose cumulative tile count first exceeds p.
+    tri = jnp.minimum(jnp.searchsorted(ends, p, side="right"), s.x.shape[0] - 1)
+    tri = tri.astype(jnp.int32)
+    q = p - (ends[tri] - s.n_tiles[tri])
+    span_x = s.tile_span[tri, 0]
+    tx = s.tile_lo[tri, 0] + q % span_x
+    ty = s.tile_lo[tri, 1] + q // span_x
+    live = p < total
+    overflow = jnp.maximum(total - capacity, 0).astype(jnp.int32)
+    return tri, tx * tile, ty * tile, live, overflow
+
+
+def rasterize_hard(
+    screen: Float[Array, "t 3 3"],
+    in_front,
+    width: int,
+    height: int,
+    *,
+    capacity: int,
+    tile: int = DEFAULT_TILE,
+) -> Fragments:
+    """Hard-edged rasterization with the course's z-buffer (K = 1 fragment per pixel).
+
+    screen: (T, 3, 3) screen-space vertices (x, y in pixels, z in [0, 1)); in_front: (T,)
+    from ``transform.to_screen``. At a discontinuity: a sample exactly on an edge goes to
+    the triangle for which that edge is a top or left edge; zero-area triangles and those
+    with a vertex behind the eye draw nothing; on equal depth the earlier triangle wins.
+    """
+    T = screen.shape[0]
+    dtype = screen.dtype
+    s = _setup(screen, in_front, width, height, tile)
+    tri, ox_i, oy_i, live, overflow = _pairs(s, capacity, tile)
+    ox, oy = ox_i.astype(dtype), oy_i.astype(dtype)
+    A, B, E0 = _edges(s, tri, ox, oy)
+    top_left = (A > 0) | ((A == 0) & (B > 0))
+
+    # Depth plane of each pair's triangle, relative to the tile origin. It interpolates
+    # depth differences from the first vertex: depths are ~0.9 and slivers have tiny areas,
+    # so interpolating z itself would cancel catastrophically (wrong winners at the teapot's
+    # lid, where slivers fan out).
+    Z = s.z[tri]
+    dZ = Z - Z[:, :1]
+    area = jnp.abs(s.area2[tri])
+    safe_area = jnp.where(area > 0, area, 1)
+    zx = jnp.sum(A * dZ, axis=1) / safe_area
+    zy = jnp.sum(B * dZ, axis=1) / safe_area
+    z0 = Z[:, 0] + jnp.sum(E0 * dZ, axis=1) / safe_area
+
+    d = jnp.arange(tile, dtype=jnp.int32)
+    dx = jnp.tile(d, tile)  # pixel offsets inside a tile, row-major
+    dy = jnp.repeat(d, tile)
+    fdx, fdy = dx.astype(dtype), dy.astype(dtype)
+    E = E0[:, :, None] + A[:, :, None] * fdx + B[:, :, None] * fdy  # (P, 3, tile^2)
+    inside = jnp.all(jnp.where(top_left[:, :, None], E >= 0, E > 0), axis=1)
+    z = z0[:, None] + zx[:, None] * fdx + zy[:, None] * fdy
+    px = ox_i[:, None] + dx
+    py = oy_i[:, None] + dy
+    keep = inside & live[:, None] & (px < width) & (py < height) & (z < 1)
+    n_pix = width * height
+    pix = jnp.where(keep, py * width + px, n_pix)  # n_pix: dropped by the scatters
+
+    # z-buffer: min depth per pixel, then the earliest triangle among those at that depth
+    # (the sequential strict-< rule leaves exactly that one).
+    zbuf = jnp.ones((n_pix,), dtype).at[pix.ravel()].min(z.ravel(), mode="drop")
+    at_min = keep & (z == zbuf.at[pix].get(mode="fill", fill_value=2))
+    pix_min = jnp.where(at_min, pix, n_pix)
+    tri_px = jnp.broadcast_to(tri[:, None], pix.shape)
+    winner = jnp.full((n_pix,), T, jnp.int32).at[pix_min.ravel()].min(tri_px.ravel(), mode="drop")
+    winner = winner.reshape(height, width)
+
+    covered = winner < T
+    bary = barycentrics(screen, winner, width, height)
+    depth = jnp.where(covered, jnp.einsum("hwv,hwv->hw", bary, s.z[jnp.minimum(winner, T - 1)]), 1)
+    weight = covered.astype(dtype)
+    return Fragments(
+        tri=winner[..., None],
+        weight=weight[..., None],
+        bary=bary[:, :, None, :],
+        depth=depth[..., None],
+        background=1 - weight,
+        overflow=overflow,
+    )
+
+
+def barycentrics(screen, tri, width: int, height: int):
+    """Screen-space barycentrics (H, W, 3) of triangle ``tri[y, x]`` at each pixel centre.
+
+    b_k = E_k(p) / (2 area), with E_k the edge function of the edge opposite vertex k:
+    the weights of the plane-equation interpolation (HW2's z, HW4's colours and normals).
+    Where tri is T (no triangle) or the triangle has zero area the weights are 0.
+    """
+    T = screen.shape[0]
+    t = jnp.minimum(tri, T - 1)
+    V = screen[t]  # (H, W, 3, 3)
+    x, y = V[..., 0], V[..., 1]
+    py, px = jnp.meshgrid(
+        jnp.arange(height, dtype=screen.dtype), jnp.arange(width, dtype=screen.dtype), indexing="ij"
+    )
+    xa, ya = x[..., _A], y[..., _A]
+    xb, yb = x[..., _B], y[..., _B]
+    E = (xb - xa) * (py[..., None] - ya) - (yb - ya) * (px[..., None] - xa)
+    area2 = (x[..., 1] - x[..., 0]) * (y[..., 2] - y[..., 0]) - (x[..., 2] - x[..., 0]) * (
+        y[..., 1] - y[..., 0]
+    )
+    ok = (tri < T) & (area2 != 0)
+    return jnp.where(ok[..., None], E / jnp.where(ok, area2, 1)[..., None], 0)

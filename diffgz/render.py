@@ -1,0 +1,161 @@
+"""The pipeline: scene -> transform -> rasterize -> interpolate -> shade -> compose -> display.
+
+``rasterize`` turns a scene's geometry and camera into fragments; ``shade`` turns
+fragments and the scene's normals, lights and material into the float image; ``render``
+is their composition. With fixed geometry, rasterize once and re-shade.
+"""
+
+from __future__ import annotations
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+
+from . import camera as cam
+from .compose import compose
+from .display import background_color, ctoi
+from .errors import DiffgzError
+from .interpolate import interpolate, per_triangle
+from .raster import DEFAULT_TILE, Fragments, count_pairs, default_capacity, rasterize_hard
+from .scene import Scene
+from .shade import renormalize, shade_vertices
+from .transform import compose_stacks, normals_to_image, to_screen
+
+MODES = ("hard",)
+
+
+def stacks(scene: Scene):
+    """Xsm (4, 4) and Xnorm (3, 3): the tops of the two matrix stacks."""
+    c = scene.camera
+    return compose_stacks(
+        cam.Xsp(scene.width, scene.height, scene.dtype),
+        cam.Xpi(c.fov),
+        cam.Xiw(c.position, c.lookat, c.worldup),
+        scene.matrices,
+    )
+
+
+def screen_space(scene: Scene):
+    """Screen-space vertices (T, 3, 3) and the in-front mask (T,)."""
+    Xsm, _ = stacks(scene)
+    return to_screen(scene.mesh.positions, Xsm)
+
+
+def image_normals(scene: Scene):
+    """Unit image-space vertex normals (T, 3, 3)."""
+    _, Xnorm = stacks(scene)
+    return normals_to_image(scene.mesh.normals, Xnorm)
+
+
+@eqx.filter_jit
+def _pair_count(scene: Scene, tile: int):
+    screen, in_front = screen_space(scene)
+    return count_pairs(screen, in_front, scene.width, scene.height, tile)
+
+
+def _is_traced(scene) -> bool:
+    return any(isinstance(x, jax.core.Tracer) for x in jax.tree_util.tree_leaves(scene))
+
+
+def resolve_capacity(scene: Scene, tile: int = DEFAULT_TILE, capacity: int | None = None) -> int:
+    """The (triangle, tile) pair capacity to compile for.
+
+    Given: used as is. With concrete inputs: the pairs are counted first (a cheap pass) and
+    rounded up to a power of two. Under a caller's jit (traced inputs): a bound from the
+    static sizes, 4 pairs a triangle plus 2 a tile; ``render`` raises if it overflows.
+    """
+    if capacity is not None:
+        if int(capacity) < 1:
+            raise DiffgzError(f"capacity must be a positive integer, got {capacity}")
+        return int(capacity)
+    if _is_traced(scene):
+        n_tiles = -(-scene.width // tile) * -(-scene.height // tile)
+        return default_capacity(4 * scene.mesh.positions.shape[0] + 2 * n_tiles)
+    return default_capacity(int(_pair_count(scene, tile)))
+
+
+def _check_overflow(fragments: Fragments, capacity: int) -> Fragments:
+    return eqx.error_if(
+        fragments,
+        fragments.overflow > 0,
+        f"diffgz: more (triangle, tile) pairs than the capacity of {capacity}; "
+        "pass a larger capacity= (or none, outside jit, to have it counted)",
+    )
+
+
+@eqx.filter_jit
+def _rasterize(scene: Scene, mode: str, tile: int, capacity: int, check: bool) -> Fragments:
+    screen, in_front = screen_space(scene)
+    fragments = rasterize_hard(
+        screen, in_front, scene.width, scene.height, capacity=capacity, tile=tile
+    )
+    return _check_overflow(fragments, capacity) if check else fragments
+
+
+def _check_mode(mode):
+    if mode not in MODES:
+        raise DiffgzError(f"unknown mode {mode!r}: expected one of {', '.join(MODES)}")
+
+
+def rasterize(
+    scene: Scene,
+    mode: str = "hard",
+    *,
+    tile: int = DEFAULT_TILE,
+    capacity: int | None = None,
+    check: bool = True,
+) -> Fragments:
+    """Fragments of the scene's triangles (see ``raster.Fragments``).
+
+    mode: "hard" (the course's rasterizer). tile: tile size in pixels for binning.
+    capacity: static size of the (triangle, tile) pair list (see ``resolve_capacity``).
+    check: raise when pairs overflowed the capacity; with False, ``Fragments.overflow``
+    counts them and the image is incomplete.
+    """
+    _check_mode(mode)
+    capacity = resolve_capacity(scene, tile, capacity)
+    return _rasterize(scene, mode, tile, capacity, check)
+
+
+@eqx.filter_jit
+def shade(fragments: Fragments, scene: Scene) -> jax.Array:
+    """The float image (H, W, 3) in [0, 1] from fragments and the scene's shading inputs.
+
+    flat ("flat"): one colour per triangle, the lighting equation at its first vertex's
+    normal (HW4 slides); with no directional light, the GZ_RGB_COLOR colour in
+    ``mesh.colors`` where there is one (HW3 behaviour). Gouraud ("color"): shade the
+    vertices, interpolate the colours. Phong ("normals"): interpolate the normals,
+    re-normalise, shade every fragment.
+    """
+    N = image_normals(scene)
+    light = (scene.material, scene.lights, scene.ambient)
+    if scene.interp == "flat":
+        if scene.lights.direction.shape[0] == 0 and scene.mesh.colors is not None:
+            colors = scene.mesh.colors
+        else:
+            colors = shade_vertices(N[:, 0, :], *light)
+        fragment_colors = per_triangle(colors, fragments)
+    elif scene.interp == "color":
+        fragment_colors = interpolate(shade_vertices(N, *light), fragments)
+    else:
+        fragment_colors = shade_vertices(renormalize(interpolate(N, fragments)), *light)
+    return compose(fragment_colors, fragments, background_color(scene.background, scene.dtype))
+
+
+def render(
+    scene: Scene,
+    mode: str = "hard",
+    *,
+    tile: int = DEFAULT_TILE,
+    capacity: int | None = None,
+) -> jax.Array:
+    """The float image (H, W, 3) of a scene: ``shade(rasterize(scene), scene)``.
+
+    In hard mode, ``display(render(scene))`` is the course's 12-bit display exactly.
+    """
+    return shade(rasterize(scene, mode, tile=tile, capacity=capacity), scene)
+
+
+def display(image) -> jax.Array:
+    """The 12-bit display (H, W, 3) int32 of a float image (ctoi: clamp, truncate)."""
+    return ctoi(image)

@@ -1,0 +1,41 @@
+"""Numerically safe primitives: finite values and finite gradients for every finite input."""
+
+from __future__ import annotations
+
+import jax.numpy as jnp
+
+
+def _tiny(dtype):
+    return jnp.finfo(dtype).tiny
+
+
+def safe_norm(v, axis=-1, keepdims=False):
+    """Euclidean norm whose gradient at v = 0 is 0 instead of NaN."""
+    sq = jnp.sum(v * v, axis=axis, keepdims=keepdims)
+    positive = sq > 0
+    return jnp.where(positive, jnp.sqrt(jnp.where(positive, sq, 1)), 0)
+
+
+def safe_normalize(v, axis=-1):
+    """v / |v|, and 0 (with zero gradient) where v = 0.
+
+    A zero-length normal has no direction: it shades as a surface that faces neither the
+    light nor the eye (the sign rule then drops every light), never as NaN.
+    """
+    sq = jnp.sum(v * v, axis=axis, keepdims=True)
+    positive = sq > 0
+    inv = jnp.where(positive, 1 / jnp.sqrt(jnp.where(positive, sq, 1)), 0)
+    return v * inv
+
+
+def safe_pow(base, exponent):
+    """base ** exponent for base in [0, 1] and exponent >= 0, as C's powf: 0 ** 0 = 1.
+
+    The power is taken of a base that is never 0 (1 stands in where base = 0, and the
+    result there is set apart), so neither the value nor the gradient in base or exponent is
+    NaN there: d/ds at base 0 is 0, as is d/dbase.
+    """
+    positive = base > 0
+    value = jnp.power(jnp.where(positive, base, 1), exponent)
+    at_zero = jnp.where(exponent == 0, 1, 0).astype(value.dtype)
+    return jnp.where(positive, value, at_zero)

@@ -1,0 +1,280 @@
+"""The scene: a pytree of the renderer's inputs, and its JSON file format.
+
+A scene file (the format of ../shared/scenes/*.json) is a JSON object:
+
+    width, height   image size, integers in 1..1024                       (required)
+    mesh            path of an .asc file, relative to the scene file      (required)
+    camera          {position, lookat, worldup: [x, y, z], fov: degrees}  (default: the
+                    renderer's default camera)
+    matrices        model matrices, 4x4 lists of rows, pushed in order    (default: none)
+    lights          [{direction: [x, y, z], color: [r, g, b]}], at most 10 (default: none)
+    ambient         ambient light colour [r, g, b]                        (default: 0)
+    material        {ka, kd, ks: [r, g, b], spec: number >= 0}            (default: the
+                    renderer's Ka 0.1, Kd (0.7, 0.6, 0.5), Ks (0.2, 0.3, 0.4), s 32)
+    interp          "flat" | "color" | "normals"                          (default "flat")
+    background      12-bit RGB, integers in 0..4095                       (default
+                    (2048, 1792, 1536), the references' background)
+
+Numbers are leaves (traced, differentiable); sizes and the interpolation mode are static.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import equinox as eqx
+import jax.numpy as jnp
+import numpy as np
+from jaxtyping import Array, Float
+
+from . import camera as cam
+from .asc import read_asc
+from .errors import InputFileError, SceneError
+
+MAX_RES = 1024  # MAXXRES = MAXYRES
+MAX_LIGHTS = 10
+MATLEVELS = 100  # the matrix stack, the 3 camera matrices included
+CAMERA_MATRICES = 3  # Xsp, Xpi, Xiw
+INTERP_MODES = ("flat", "color", "normals")
+DEFAULT_BACKGROUND = (2048, 1792, 1536)
+DEFAULT_MATERIAL = {"ka": (0.1,) * 3, "kd": (0.7, 0.6, 0.5), "ks": (0.2, 0.3, 0.4), "spec": 32.0}
+
+
+class Mesh(eqx.Module):
+    """Triangles in model space.
+
+    positions: (T, 3, 3) vertex positions; normals: (T, 3, 3) vertex normals.
+    colors: (T, 3) or None, the flat colour sent with GZ_RGB_COLOR before each triangle,
+    used by flat shading when there is no directional light (HW3 behaviour).
+    """
+
+    positions: Float[Array, "t 3 3"]
+    normals: Float[Array, "t 3 3"]
+    colors: Float[Array, "t 3"] | None = None
+
+
+class Camera(eqx.Module):
+    position: Float[Array, "3"]
+    lookat: Float[Array, "3"]
+    worldup: Float[Array, "3"]
+    fov: Float[Array, ""]  # degrees
+
+
+class Lights(eqx.Module):
+    """Directional lights: direction from the surface to the light (image space), colour."""
+
+    direction: Float[Array, "l 3"]
+    color: Float[Array, "l 3"]
+
+
+class Material(eqx.Module):
+    ka: Float[Array, "3"]
+    kd: Float[Array, "3"]
+    ks: Float[Array, "3"]
+    spec: Float[Array, ""]
+
+
+class Scene(eqx.Module):
+    mesh: Mesh
+    matrices: Float[Array, "m 4 4"]
+    camera: Camera
+    lights: Lights
+    ambient: Float[Array, "3"]
+    material: Material
+    width: int = eqx.field(static=True)
+    height: int = eqx.field(static=True)
+    interp: str = eqx.field(static=True)
+    background: tuple = eqx.field(static=True)  # 12-bit RGB
+
+    @property
+    def dtype(self):
+        return self.mesh.positions.dtype
+
+
+def default_camera(dtype=jnp.float32) -> Camera:
+    return Camera(
+        position=jnp.asarray(cam.DEFAULT_POSITION, dtype),
+        lookat=jnp.asarray(cam.DEFAULT_LOOKAT, dtype),
+        worldup=jnp.asarray(cam.DEFAULT_WORLDUP, dtype),
+        fov=jnp.asarray(cam.DEFAULT_FOV, dtype),
+    )
+
+
+def application4_flat_colors(model_normals) -> np.ndarray:
+    """Application4's ``shade()``: the GZ_RGB_COLOR it sends before each triangle.
+
+    coef = |(0.707, 0.5, 0.5) . N0| clamped to <= 1, colour = coef (0.95, 0.65, 0.88),
+    N0 the first vertex's model-space normal.
+    """
+    n0 = np.asarray(model_normals, np.float32)[:, 0, :]
+    coef = np.minimum(np.abs(n0 @ np.array([0.707, 0.5, 0.5], np.float32)), 1)
+    return coef[:, None] * np.array([0.95, 0.65, 0.88], np.float32)
+
+
+# ---------------------------------------------------------------------------- validation
+
+
+class _Check:
+    """Field checks that name the file and the field's path in their message."""
+
+    def __init__(self, source: str):
+        self.source = source
+
+    def fail(self, field: str, reason: str):
+        raise SceneError(f"{self.source}: {field}: {reason}")
+
+    def number(self, value, field, lo=-math.inf, hi=math.inf, lo_open=False, hi_open=False):
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            self.fail(field, f"expected a number, got {json.dumps(value)}")
+        if not math.isfinite(value):
+            self.fail(field, f"expected a finite number, got {value}")
+        if value < lo or value > hi or (lo_open and value == lo) or (hi_open and value == hi):
+            lo_b, hi_b = "(" if lo_open else "[", ")" if hi_open else "]"
+            self.fail(field, f"{value} is outside {lo_b}{lo}, {hi}{hi_b}")
+        return float(value)
+
+    def integer(self, value, field, lo, hi):
+        if isinstance(value, bool) or not isinstance(value, int):
+            if isinstance(value, float) and value.is_integer():
+                value = int(value)
+            else:
+                self.fail(field, f"expected an integer, got {json.dumps(value)}")
+        if not lo <= value <= hi:
+            self.fail(field, f"{value} is outside {lo}..{hi}")
+        return value
+
+    def vector(self, value, field, n=3, lo=-math.inf, hi=math.inf):
+        if not isinstance(value, list) or len(value) != n:
+            self.fail(field, f"expected a list of {n} numbers, got {json.dumps(value)}")
+        return [self.number(v, f"{field}[{i}]", lo, hi) for i, v in enumerate(value)]
+
+    def obj(self, value, field, allowed, required=()):
+        if not isinstance(value, dict):
+            self.fail(field, f"expected an object, got {json.dumps(value)}")
+        unknown = sorted(set(value) - set(allowed))
+        if unknown:
+            self.fail(field, f"unknown field {unknown[0]!r} (known: {', '.join(allowed)})")
+        missing = [k for k in required if k not in value]
+        if missing:
+            self.fail(field, f"missing field {missing[0]!r}")
+        return value
+
+
+_TOP_FIELDS = (
+    "width", "height", "mesh", "camera", "matrices", "lights",
+    "ambient", "material", "interp", "background",
+)  # fmt: skip
+
+
+def scene_from_dict(data, base_dir=".", source="<scene>", dtype=jnp.float32) -> Scene:
+    """Build a Scene from a parsed scene file; every field is checked (SceneError)."""
+    c = _Check(source)
+    c.obj(data, "scene", _TOP_FIELDS, required=("width", "height", "mesh"))
+    width = c.integer(data["width"], "width", 1, MAX_RES)
+    height = c.integer(data["height"], "height", 1, MAX_RES)
+
+    if not isinstance(data["mesh"], str) or not data["mesh"]:
+        c.fail("mesh", f"expected the path of an .asc file, got {json.dumps(data['mesh'])}")
+    mesh_path = Path(base_dir) / data["mesh"]
+
+    if "camera" in data:
+        cd = c.obj(data["camera"], "camera", ("position", "lookat", "worldup", "fov"),
+                   required=("position", "lookat", "worldup", "fov"))  # fmt: skip
+        position = c.vector(cd["position"], "camera.position")
+        lookat = c.vector(cd["lookat"], "camera.lookat")
+        worldup = c.vector(cd["worldup"], "camera.worldup")
+        fov = c.number(cd["fov"], "camera.fov", 0, 180, lo_open=True, hi_open=True)
+        view = np.subtract(lookat, position)
+        if not np.any(view):
+            c.fail("camera", "lookat equals position: the camera looks nowhere")
+        if np.linalg.norm(np.cross(view, worldup)) <= 1e-12 * np.linalg.norm(view) * (
+            np.linalg.norm(worldup) + 1e-300
+        ):
+            c.fail("camera.worldup", "is zero or parallel to the view direction")
+        camera = Camera(*(jnp.asarray(v, dtype) for v in (position, lookat, worldup, fov)))
+    else:
+        camera = default_camera(dtype)
+
+    matrices = data.get("matrices", [])
+    if not isinstance(matrices, list):
+        c.fail("matrices", f"expected a list of 4x4 matrices, got {json.dumps(matrices)}")
+    if len(matrices) > MATLEVELS - CAMERA_MATRICES:
+        c.fail("matrices", f"{len(matrices)} matrices overflow the matrix stack of "
+               f"{MATLEVELS} ({CAMERA_MATRICES} camera matrices + at most "
+               f"{MATLEVELS - CAMERA_MATRICES} model matrices)")  # fmt: skip
+    mats = []
+    for k, m in enumerate(matrices):
+        if not isinstance(m, list) or len(m) != 4:
+            c.fail(f"matrices[{k}]", f"expected 4 rows of 4 numbers, got {json.dumps(m)}")
+        mats.append([c.vector(row, f"matrices[{k}][{r}]", 4) for r, row in enumerate(m)])
+    matrices = jnp.asarray(np.array(mats, np.float64).reshape(-1, 4, 4), dtype)
+
+    lights = data.get("lights", [])
+    if not isinstance(lights, list):
+        c.fail("lights", f"expected a list of lights, got {json.dumps(lights)}")
+    if len(lights) > MAX_LIGHTS:
+        c.fail("lights", f"{len(lights)} lights: at most {MAX_LIGHTS} directional lights")
+    dirs, cols = [], []
+    for k, light in enumerate(lights):
+        c.obj(light, f"lights[{k}]", ("direction", "color"), required=("direction", "color"))
+        dirs.append(c.vector(light["direction"], f"lights[{k}].direction"))
+        cols.append(c.vector(light["color"], f"lights[{k}].color", lo=0))
+    lights = Lights(
+        direction=jnp.asarray(np.array(dirs, np.float64).reshape(-1, 3), dtype),
+        color=jnp.asarray(np.array(cols, np.float64).reshape(-1, 3), dtype),
+    )
+    ambient = jnp.asarray(c.vector(data.get("ambient", [0, 0, 0]), "ambient", lo=0), dtype)
+
+    md = dict(DEFAULT_MATERIAL)
+    md.update(c.obj(data.get("material", {}), "material", ("ka", "kd", "ks", "spec")))
+    material = Material(
+        ka=jnp.asarray(c.vector(list(md["ka"]), "material.ka", lo=0), dtype),
+        kd=jnp.asarray(c.vector(list(md["kd"]), "material.kd", lo=0), dtype),
+        ks=jnp.asarray(c.vector(list(md["ks"]), "material.ks", lo=0), dtype),
+        spec=jnp.asarray(c.number(md["spec"], "material.spec", lo=0), dtype),
+    )
+
+    interp = data.get("interp", "flat")
+    if interp not in INTERP_MODES:
+        c.fail("interp", f"expected one of {', '.join(map(repr, INTERP_MODES))}, "
+               f"got {json.dumps(interp)}")  # fmt: skip
+    background = data.get("background", list(DEFAULT_BACKGROUND))
+    if not isinstance(background, list) or len(background) != 3:
+        c.fail("background", f"expected 3 integers in 0..4095, got {json.dumps(background)}")
+    background = tuple(c.integer(v, f"background[{i}]", 0, 4095) for i, v in enumerate(background))
+
+    asc = read_asc(mesh_path)
+    colors = None
+    if interp == "flat" and lights.direction.shape[0] == 0:
+        colors = jnp.asarray(application4_flat_colors(asc.normals), dtype)
+    mesh = Mesh(jnp.asarray(asc.positions, dtype), jnp.asarray(asc.normals, dtype), colors)
+    return Scene(
+        mesh=mesh,
+        matrices=matrices,
+        camera=camera,
+        lights=lights,
+        ambient=ambient,
+        material=material,
+        width=width,
+        height=height,
+        interp=interp,
+        background=background,
+    )
+
+
+def load_scene(path, dtype=jnp.float32) -> Scene:
+    """Read and validate a scene file. Raises InputFileError or SceneError, naming the file."""
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except OSError as err:
+        raise InputFileError(path, f"cannot read scene file: {err.strerror or err}") from None
+    except UnicodeDecodeError:
+        raise InputFileError(path, "not a text file (expected JSON)") from None
+    try:
+        data = json.loads(text)
+    except json.JSONDecodeError as err:
+        raise InputFileError(path, f"invalid JSON: {err.msg} (column {err.colno})", line=err.lineno) from None
+    return scene_from_dict(data, base_dir=path.parent, source=str(path), dtype=dtype)
