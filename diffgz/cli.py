@@ -1,0 +1,71 @@
+"""The ``diffgz`` command line.
+
+    diffgz render [SCENE.json] [-o OUT.ppm|OUT.png] [--interp flat|color|normals]
+
+With no scene it renders the built-in default (a generated torus under Application4's
+camera, lights and material). Errors print one line and exit non-zero.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+
+from .errors import DiffgzError
+from .scene import INTERP_MODES
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message):  # one line, exit 2, as for any bad input
+        self.exit(2, f"{self.prog}: error: {message} (see --help)\n")
+
+
+def _parser():
+    parser = _Parser(prog="diffgz", description="Differentiable CSCI 580 Gz (HW4) renderer in JAX.")
+    commands = parser.add_subparsers(dest="command", parser_class=_Parser)
+    p = commands.add_parser("render", help="render a scene file (or the built-in default) to an image")
+    p.add_argument("scene", nargs="?", help="scene .json (default: the built-in torus scene)")
+    p.add_argument("-o", "--output", default="render.png", help="output .ppm or .png (default render.png)")
+    p.add_argument("--interp", choices=INTERP_MODES, help="override the scene's interpolation mode")
+    return parser
+
+
+def _render(args) -> int:
+    import equinox as eqx  # after argument parsing: --help stays fast
+
+    from . import display, render
+    from .display import write_image
+    from .presets import default_scene
+    from .scene import load_scene
+
+    t0 = time.perf_counter()
+    if args.scene is None:
+        scene, what = default_scene(), "built-in torus scene"
+    else:
+        scene, what = load_scene(args.scene), args.scene
+    if args.interp is not None:
+        scene = eqx.tree_at(lambda s: s.interp, scene, args.interp)
+    out = write_image(args.output, display(render(scene)))
+    elapsed = time.perf_counter() - t0
+    print(
+        f"wrote {out} ({scene.width}x{scene.height}, {scene.interp}, "
+        f"{scene.mesh.positions.shape[0]} triangles, {what}) in {elapsed:.2f} s"
+    )
+    return 0
+
+
+def main(argv=None) -> int:
+    args = _parser().parse_args(argv)
+    if args.command is None:
+        _parser().print_help()
+        return 2
+    try:
+        return _render(args)
+    except DiffgzError as err:
+        print(f"diffgz: error: {err}", file=sys.stderr)
+        return 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
