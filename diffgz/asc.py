@@ -93,7 +93,7 @@ def parse_asc(text: str, path="<string>") -> AscMesh:
                 path,
                 f"truncated triangle {triangle}: the file ends after {len(values)} of its "
                 f"{NUMBERS_PER_TRIANGLE} numbers (3 vertices x 8)",
-                line=line_of(len(text)),
+                line=line_of((fields[-1] if fields else tokens[i])[1]),
             )
         records.append(values)
         i += 1 + NUMBERS_PER_TRIANGLE

@@ -1,0 +1,55 @@
+"""Shared test helpers: where ../shared is, and small scenes built in code."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+SHARED = ROOT.parent / "shared"
+HW4 = SHARED / "hw4"
+SCENES = SHARED / "scenes"
+
+
+def require_shared():
+    if not (HW4 / "pot4.asc").is_file() or not SCENES.is_dir():
+        pytest.skip(f"course data not found at {SHARED} (../shared beside the project root)")
+
+
+@pytest.fixture
+def shared():
+    require_shared()
+    return SHARED
+
+
+def triangle_scene(positions, normals=None, *, width=16, height=16, interp="normals",
+                   lights=True, dtype=jnp.float32, ks=0.3):
+    """A scene of given model-space triangles seen by an orthographic-like camera.
+
+    Camera at (0, 0, -1000) looking down +z with a tiny FOV (w = 2 at z = 0), so that
+    model (x, y) in [-2, 2] fill the image almost affinely (y up).
+    """
+    from diffgz.scene import Camera, Lights, Material, Mesh, Scene
+
+    positions = jnp.asarray(positions, dtype)
+    if normals is None:
+        normals = jnp.broadcast_to(jnp.asarray([0.0, 0.0, -1.0], dtype), positions.shape)
+    f = lambda v: jnp.asarray(v, dtype)  # noqa: E731
+    fov = float(2 * np.degrees(np.arctan(1 / 1000)))
+    light_dirs = [[0.0, 0.0, -1.0], [0.7071, 0.0, -0.7071]] if lights else np.zeros((0, 3))
+    light_cols = [[0.5, 0.5, 0.5], [0.3, 0.2, 0.1]] if lights else np.zeros((0, 3))
+    return Scene(
+        mesh=Mesh(positions, jnp.asarray(normals, dtype)),
+        matrices=jnp.zeros((0, 4, 4), dtype),
+        camera=Camera(f([0, 0, -1000]), f([0, 0, 0]), f([0, 1, 0]), f(fov)),
+        lights=Lights(f(light_dirs).reshape(-1, 3), f(light_cols).reshape(-1, 3)),
+        ambient=f([0.2, 0.2, 0.2]),
+        material=Material(f([0.1] * 3), f([0.7] * 3), f([ks] * 3), f(8.0)),
+        width=width,
+        height=height,
+        interp=interp,
+        background=(2048, 1792, 1536),
+    )

@@ -1,0 +1,167 @@
+"""Shading rules, the three interpolation modes, and jit / vmap / grad through the pipeline."""
+
+from __future__ import annotations
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import diffgz
+from conftest import triangle_scene
+from diffgz.display import ctoi
+from diffgz.presets import default_scene
+from diffgz.render import image_normals, resolve_capacity
+from diffgz.shade import lighting
+
+ONE = jnp.ones(3)
+
+
+def _light(N, L, ks=0.0, kd=1.0, ka=0.0, spec=1.0):
+    return np.asarray(lighting(jnp.asarray(N, jnp.float32), ka * ONE, kd * ONE, ks * ONE, spec,
+                               jnp.asarray([L], jnp.float32), jnp.ones((1, 3)), ONE))  # fmt: skip
+
+
+def test_sign_rule():
+    L = (0.0, 0.6, -0.8)
+    # N.L > 0 and N.E > 0 (N.E = -Nz): lit, diffuse = N.L.
+    np.testing.assert_allclose(_light((0, 0, -1), L), 0.8, rtol=1e-6)
+    # both negative: the back side is lit with the flipped normal.
+    np.testing.assert_allclose(_light((0, 0, 1), L), 0.8, rtol=1e-6)
+    # signs differ: nothing.
+    np.testing.assert_array_equal(_light((0, 0, -1), (0.0, 0.6, 0.8)), 0)  # N.L < 0 < N.E
+    np.testing.assert_array_equal(_light((0, 0, 1), (0.0, 0.6, 0.8)), 0)  # N.E < 0 < N.L
+    # exactly 0 on either side: nothing.
+    np.testing.assert_array_equal(_light((0, 1, 0), (0, 0, -1)), 0)  # N.L = 0
+    np.testing.assert_array_equal(_light((1, 0, 0), (1, 0, 0)), 0)  # N.E = 0
+
+
+def test_specular_uses_unnormalised_L_and_clamped_RE():
+    # R = 2 (N.L) N - L, R.E = L_z - 2 (N.L) N_z, here with |L| = 2 (not re-normalised).
+    N, L = (0.0, 0.0, -1.0), (0.0, 0.0, -2.0)  # N.L = 2, R = (0, 0, -2), R.E = 2 -> 1
+    np.testing.assert_allclose(_light(N, L, ks=1.0, kd=0.0, spec=5.0), 1.0)
+    N = (0.0, -0.6, -0.8)
+    L = (0.0, 0.6, -0.8)  # N.L = 0.28, R.E = -0.8 + 2 * 0.28 * 0.8 = -0.352 -> clamp 0
+    np.testing.assert_allclose(_light(N, L, ks=1.0, kd=0.0, spec=1.0), 0.0, atol=1e-7)
+    # C's powf(0, 0) = 1 where R.E clamps to 0 and s = 0.
+    np.testing.assert_allclose(_light(N, L, ks=0.5, kd=0.0, spec=0.0), 0.5)
+
+
+def test_colour_is_clamped_to_one():
+    np.testing.assert_array_equal(_light((0, 0, -1), (0, 0, -1), kd=5.0), 1.0)
+
+
+def _square():
+    """Two triangles filling model [-1.5, 1.5]^2 with tilted vertex normals."""
+    p = np.array([[-1.5, -1.5, 0], [1.5, -1.5, 0], [1.5, 1.5, 0], [-1.5, 1.5, 0]], np.float32)
+    n = np.array([[-0.3, -0.2, -1], [0.4, -0.1, -1], [0.2, 0.5, -1], [-0.1, 0.3, -1]], np.float32)
+    idx = [[0, 1, 2], [2, 3, 0]]
+    return p[idx], n[idx]
+
+
+def test_flat_mode_uses_first_vertex_normal():
+    positions, normals = _square()
+    scene = triangle_scene(positions, normals, interp="flat", width=24, height=24)
+    frags = diffgz.rasterize(scene)
+    image = np.asarray(diffgz.shade(frags, scene))
+    N0 = image_normals(scene)[:, 0, :]
+    m = scene.material
+    expected = np.asarray(lighting(N0, m.ka, m.kd, m.ks, m.spec, scene.lights.direction,
+                                   scene.lights.color, scene.ambient))  # fmt: skip
+    tri = np.asarray(frags.tri[..., 0])
+    for t in range(2):
+        pixels = image[tri == t]
+        assert len(pixels) > 50
+        np.testing.assert_array_equal(pixels, np.broadcast_to(pixels[0], pixels.shape))  # one colour
+        np.testing.assert_allclose(pixels[0], expected[t], atol=1e-6)
+    assert np.abs(expected[0] - expected[1]).max() > 1e-2
+
+
+def test_flat_mode_without_lights_uses_rgb_color():
+    positions, normals = _square()
+    scene = triangle_scene(positions, normals, interp="flat", lights=False, width=24, height=24)
+    colors = jnp.asarray([[0.9, 0.1, 0.2], [0.3, 0.8, 0.4]])
+    scene = eqx.tree_at(lambda s: s.mesh.colors, scene, colors, is_leaf=lambda x: x is None)
+    frags = diffgz.rasterize(scene)
+    image = np.asarray(diffgz.shade(frags, scene))
+    tri = np.asarray(frags.tri[..., 0])
+    np.testing.assert_array_equal(image[tri == 1][0], np.asarray(colors[1]))
+
+
+def test_gouraud_interpolates_vertex_colours_and_phong_renormalises():
+    positions, normals = _square()
+    gouraud = triangle_scene(positions, normals, interp="color", width=24, height=24)
+    phong = triangle_scene(positions, normals, interp="normals", width=24, height=24)
+    frags = diffgz.rasterize(gouraud)
+    img_g = np.asarray(diffgz.shade(frags, gouraud))
+    img_p = np.asarray(diffgz.shade(frags, phong))
+    N = image_normals(gouraud)
+    m, l = gouraud.material, gouraud.lights
+    vertex_colors = lighting(N, m.ka, m.kd, m.ks, m.spec, l.direction, l.color, gouraud.ambient)
+    bary = np.asarray(frags.bary[:, :, 0, :])
+    tri = np.asarray(frags.tri[..., 0])
+    inside = tri < 2
+    expected_g = np.einsum("pv,pvc->pc", bary[inside], np.asarray(vertex_colors)[tri[inside]])
+    np.testing.assert_allclose(img_g[inside], expected_g, atol=2e-6)
+    n_interp = np.einsum("pv,pvc->pc", bary[inside], np.asarray(N)[tri[inside]])
+    n_unit = n_interp / np.linalg.norm(n_interp, axis=-1, keepdims=True)
+    expected_p = lighting(jnp.asarray(n_unit), m.ka, m.kd, m.ks, m.spec, l.direction, l.color, phong.ambient)
+    np.testing.assert_allclose(img_p[inside], np.asarray(expected_p), atol=2e-6)
+    assert np.abs(img_p[inside] - img_g[inside]).max() > 1e-3  # they do differ
+
+
+def test_background_is_exact_in_the_display():
+    scene = default_scene(32, 32)
+    d = np.asarray(diffgz.display(diffgz.render(scene)))
+    frags = diffgz.rasterize(scene)
+    empty = np.asarray(frags.background) == 1
+    assert empty.sum() > 0
+    np.testing.assert_array_equal(d[empty], np.broadcast_to(scene.background, d[empty].shape))
+    v = jnp.arange(4096)
+    np.testing.assert_array_equal(np.asarray(ctoi(v / 4095.0)), np.asarray(v))
+
+
+def test_jit_vmap_grad_through_render_rasterize_shade():
+    scene = default_scene(48, 48)
+    capacity = resolve_capacity(scene)
+    eager = diffgz.render(scene)
+    jitted = jax.jit(lambda s: diffgz.render(s, capacity=capacity))(scene)
+    np.testing.assert_array_equal(np.asarray(jitted), np.asarray(eager))
+    # jit with no capacity: the static bound is used.
+    np.testing.assert_array_equal(np.asarray(jax.jit(diffgz.render)(scene)), np.asarray(eager))
+    frags = jax.jit(lambda s: diffgz.rasterize(s, capacity=capacity))(scene)
+
+    def with_kd(kd):
+        return eqx.tree_at(lambda s: s.material.kd, scene, kd)
+
+    kds = jnp.array([[0.2, 0.2, 0.2], [0.7, 0.5, 0.3]])
+    batch = jax.vmap(lambda kd: diffgz.shade(frags, with_kd(kd)))(kds)
+    assert batch.shape == (2, 48, 48, 3)
+    np.testing.assert_allclose(np.asarray(batch[1]), np.asarray(diffgz.shade(frags, with_kd(kds[1]))), atol=1e-6)
+
+    def loss(kd):
+        return jnp.sum(diffgz.shade(frags, with_kd(kd)) ** 2)
+
+    kd0 = jnp.array([0.4, 0.3, 0.2])
+    g = jax.grad(loss)(kd0)
+    assert np.all(np.isfinite(np.asarray(g))) and np.all(np.asarray(g) > 0)
+    eps = 1e-2
+    for c in range(3):
+        e = jnp.zeros(3).at[c].set(eps)
+        fd = (loss(kd0 + e) - loss(kd0 - e)) / (2 * eps)
+        np.testing.assert_allclose(float(g[c]), float(fd), rtol=2e-3)
+    # grad through rasterize + shade (render) too: the image depends on Kd only via shade.
+    g_render = jax.grad(lambda kd: jnp.sum(diffgz.render(with_kd(kd), capacity=capacity) ** 2))(kd0)
+    np.testing.assert_allclose(np.asarray(g_render), np.asarray(g), rtol=1e-5)
+    vm = jax.vmap(lambda kd: diffgz.render(with_kd(kd), capacity=capacity))(kds)
+    np.testing.assert_allclose(np.asarray(vm), np.asarray(batch), atol=1e-6)
+
+
+def test_float64_render_agrees_with_float32():
+    with jax.enable_x64(True):
+        scene64 = default_scene(40, 40, dtype=jnp.float64)
+        img64 = np.asarray(diffgz.render(scene64))
+        assert diffgz.render(scene64).dtype == jnp.float64
+    img32 = np.asarray(diffgz.render(default_scene(40, 40)))
+    assert np.mean(np.abs(img64 - img32) > 1e-3) < 0.01

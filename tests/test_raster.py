@@ -1,0 +1,153 @@
+"""The hard rasterizer against an independent all-pairs model, and its discontinuity rules."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from diffgz import raster
+from diffgz.errors import DiffgzError
+
+
+def brute_force(screen, width, height):
+    """Sequential z-buffer over all pixels x triangles in float64, strict <, same tie rule.
+
+    Inside: for the triangle oriented to positive area, every edge function > 0, or = 0 on
+    a top or left edge (A > 0, or A = 0 and B > 0, for E = A x + B y + C).
+    """
+    screen = np.asarray(screen, np.float64)
+    zbuf = np.ones((height, width))
+    owner = np.full((height, width), len(screen))
+    py, px = np.mgrid[0:height, 0:width].astype(np.float64)
+    for t, (v0, v1, v2) in enumerate(screen):
+        area2 = (v1[0] - v0[0]) * (v2[1] - v0[1]) - (v2[0] - v0[0]) * (v1[1] - v0[1])
+        if area2 == 0:
+            continue
+        if area2 < 0:
+            v1, v2 = v2, v1
+        inside = np.ones_like(px, bool)
+        bary = []
+        for a, b in ((v1, v2), (v2, v0), (v0, v1)):
+            A, B = a[1] - b[1], b[0] - a[0]
+            E = A * (px - a[0]) + B * (py - a[1])
+            top_left = A > 0 or (A == 0 and B > 0)
+            inside &= (E >= 0) if top_left else (E > 0)
+            bary.append(E / abs(area2))
+        z = v0[2] + bary[1] * (v1[2] - v0[2]) + bary[2] * (v2[2] - v0[2])  # exact if flat
+        write = inside & (z < zbuf)
+        zbuf[write] = z[write]
+        owner[write] = t
+    return owner
+
+
+_rasterize = jax.jit(raster.rasterize_hard, static_argnums=(2, 3), static_argnames=("capacity", "tile"))
+
+
+def run(screen, width, height, tile=4, capacity=4096, in_front=None):
+    screen = jnp.asarray(screen, jnp.float32)
+    if in_front is None:
+        in_front = jnp.ones(screen.shape[0], bool)
+    return _rasterize(screen, in_front, width, height, capacity=capacity, tile=tile)
+
+
+@pytest.mark.parametrize("seed", range(6))
+@pytest.mark.parametrize("tile", [4, 8])
+def test_matches_all_pairs_model_on_exact_grid(seed, tile):
+    """Vertices on a 1/8-pixel grid: edge functions are exact in float32, so many samples lie
+    exactly on edges and the tie rule is exercised; depths are constant per triangle with
+    repeats, so the earlier-wins rule is too."""
+    rng = np.random.default_rng(seed)
+    T, W, H = 60, 37, 29  # not multiples of the tile
+    xy = rng.integers(-16, 8 * 40, size=(T, 3, 2)) / 8.0
+    z = rng.choice([0.2, 0.4, 0.6], size=(T, 1, 1)) * np.ones((1, 3, 1))
+    screen = np.concatenate([xy, z], axis=-1)
+    screen[5] = screen[4]  # a coincident pair: the earlier must win
+    frags = run(screen, W, H, tile=tile)
+    np.testing.assert_array_equal(np.asarray(frags.tri[..., 0]), brute_force(screen, W, H))
+    assert int(frags.overflow) == 0
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_matches_all_pairs_model_with_sloped_depths(seed):
+    rng = np.random.default_rng(100 + seed)
+    T, W, H = 80, 48, 40
+    xy = rng.uniform(-5, 50, size=(T, 3, 2))
+    z = rng.uniform(0.05, 0.95, size=(T, 3, 1))
+    screen = np.concatenate([xy, z], axis=-1)
+    owner = np.asarray(run(screen, W, H).tri[..., 0])
+    ref = brute_force(screen, W, H)
+    # float32 against float64: allow a handful of samples that sit within rounding of an
+    # edge or of a depth tie, and no more.
+    assert (owner != ref).sum() <= 3
+
+
+def test_shared_edge_draws_each_sample_once():
+    # A square split along its diagonal, corners on pixel centres: the diagonal and the
+    # square's sides pass exactly through samples.
+    a, b, c, d = (2, 2, 0.5), (12, 2, 0.5), (12, 12, 0.5), (2, 12, 0.5)
+    for first, second in [((a, b, c), (a, c, d)), ((a, c, b), (d, c, a))]:  # both windings
+        f1 = np.asarray(run([first], 16, 16).tri[..., 0]) == 0
+        f2 = np.asarray(run([second], 16, 16).tri[..., 0]) == 0
+        assert not np.any(f1 & f2)
+        both = np.asarray(run([first, second], 16, 16).tri[..., 0]) < 2
+        np.testing.assert_array_equal(both, f1 | f2)
+        # Top-left: the top row (y = 2) and left column (x = 2) are in, the right and
+        # bottom sides (x = 12, y = 12) are out.
+        expected = np.zeros((16, 16), bool)
+        expected[2:12, 2:12] = True
+        np.testing.assert_array_equal(both, expected)
+
+
+def test_degenerate_triangles_draw_nothing():
+    screen = [
+        [(1, 1, 0.5), (9, 9, 0.5), (5, 5, 0.5)],  # collinear
+        [(3, 3, 0.5), (3, 3, 0.5), (3, 3, 0.5)],  # coincident vertices
+        [(2, 2, 0.5), (8, 2, 0.5), (2, 2, 0.5)],  # two coincident
+    ]
+    frags = run(screen, 12, 12)
+    assert np.all(np.asarray(frags.tri) == 3)
+    assert np.all(np.asarray(frags.background) == 1)
+
+
+def test_behind_eye_and_far_triangles_are_skipped():
+    tri = [(1, 1, 0.5), (9, 1, 0.5), (1, 9, 0.5)]
+    frags = run([tri], 12, 12, in_front=jnp.array([False]))
+    assert np.all(np.asarray(frags.tri) == 1)
+    far = [(1, 1, 1.0), (9, 1, 1.0), (1, 9, 1.0)]  # z = MAXINT never passes the strict <
+    assert np.all(np.asarray(run([far], 12, 12).tri) == 1)
+
+
+def test_offscreen_and_huge_triangles():
+    screen = [
+        [(-50, -50, 0.3), (-40, -50, 0.3), (-50, -40, 0.3)],  # entirely off screen
+        [(-1e7, -1e7, 0.6), (1e7, -1e7, 0.6), (0, 1e7, 0.6)],  # covers everything
+    ]
+    frags = run(screen, 10, 10, capacity=64)
+    assert np.all(np.asarray(frags.tri) == 1)
+
+
+def test_overflow_is_counted_and_raised():
+    from diffgz.presets import default_scene
+    from diffgz.render import rasterize
+
+    scene = default_scene(64, 64)
+    frags = rasterize(scene, capacity=16, check=False)
+    assert int(frags.overflow) > 0
+    with pytest.raises(Exception, match="capacity of 16"):
+        jax.block_until_ready(rasterize(scene, capacity=16))
+    with pytest.raises(DiffgzError, match="positive"):
+        rasterize(scene, capacity=0)
+
+
+def test_barycentrics_interpolate_the_plane():
+    screen = jnp.array([[(1.0, 1.0, 0.2), (9.0, 2.0, 0.4), (3.0, 9.0, 0.8)]])
+    frags = run(screen, 12, 12)
+    inside = np.asarray(frags.tri[..., 0]) == 0
+    bary = np.asarray(frags.bary[..., 0, :])
+    np.testing.assert_allclose(bary[inside].sum(-1), 1, atol=1e-6)
+    py, px = np.mgrid[0:12, 0:12]
+    recon = bary @ np.asarray(screen[0, :, :2])
+    np.testing.assert_allclose(recon[inside], np.stack([px, py], -1)[inside], atol=1e-5)
+    np.testing.assert_allclose(np.asarray(frags.depth[..., 0])[inside], (bary @ np.array([0.2, 0.4, 0.8]))[inside], atol=1e-6)

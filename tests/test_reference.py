@@ -1,0 +1,44 @@
+"""Acceptance: the CLI's hard renders against the course's reference images."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from conftest import HW4, SCENES, require_shared
+from diffgz.cli import main
+from diffgz.display import read_ppm
+
+BACKGROUND_8BIT = (128, 112, 96)
+# Pixels allowed to differ by one 8-bit step (the course program's own rounding noise).
+ALLOWED = {"pot4.cam.p": 15, "pot4.cam.g": 20, "pot4.p": 60, "pot4.g": 60, "tri.cam.p": 0, "tri.cam.g": 0}
+
+
+@pytest.mark.parametrize("name", sorted(ALLOWED))
+def test_cli_render_matches_reference(name, tmp_path, capsys):
+    require_shared()
+    out = tmp_path / "out.ppm"
+    assert main(["render", str(SCENES / f"{name}.json"), "-o", str(out)]) == 0
+    assert str(out) in capsys.readouterr().out
+    ours = read_ppm(out)
+    ref = read_ppm(HW4 / f"{name}.ppm")
+    assert ours.shape == ref.shape == (256, 256, 3)
+
+    covered_ours = ~np.all(ours == BACKGROUND_8BIT, axis=-1)
+    covered_ref = ~np.all(ref == BACKGROUND_8BIT, axis=-1)
+    assert covered_ref.sum() > 100
+    np.testing.assert_array_equal(covered_ours, covered_ref)
+
+    diff = np.abs(ours.astype(int) - ref.astype(int))
+    assert diff.max() <= 1
+    n_diff = int(np.any(diff > 0, axis=-1).sum())
+    assert n_diff <= ALLOWED[name], f"{name}: {n_diff} pixels differ"
+
+
+def test_ppm_header_is_the_course_format(tmp_path):
+    require_shared()
+    out = tmp_path / "tri.ppm"
+    assert main(["render", str(SCENES / "tri.cam.g.json"), "-o", str(out)]) == 0
+    data = out.read_bytes()
+    assert data.startswith(b"P6 256 256 255\n")
+    assert len(data) == len(b"P6 256 256 255\n") + 256 * 256 * 3
