@@ -32,9 +32,7 @@ def _parser():
 
 
 def _render(args) -> int:
-    import equinox as eqx  # after argument parsing: --help stays fast
-
-    from . import display, render
+    from . import display, render  # after argument parsing: --help stays fast
     from .display import write_image
     from .presets import default_scene
     from .scene import load_scene
@@ -45,7 +43,7 @@ def _render(args) -> int:
     else:
         scene, what = load_scene(args.scene), args.scene
     if args.interp is not None:
-        scene = eqx.tree_at(lambda s: s.interp, scene, args.interp)
+        scene = scene.replace(interp=args.interp)
     out = write_image(args.output, display(render(scene)))
     elapsed = time.perf_counter() - t0
     print(

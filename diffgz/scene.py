@@ -20,6 +20,7 @@ Numbers are leaves (traced, differentiable); sizes and the interpolation mode ar
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 from pathlib import Path
@@ -91,6 +92,11 @@ class Scene(eqx.Module):
     @property
     def dtype(self):
         return self.mesh.positions.dtype
+
+    def replace(self, **fields) -> "Scene":
+        """A copy with some fields replaced, static ones (width, height, interp,
+        background) included; ``eqx.tree_at`` replaces leaves only."""
+        return dataclasses.replace(self, **fields)
 
 
 def default_camera(dtype=jnp.float32) -> Camera:

@@ -36,17 +36,19 @@ def lighting(
     of the side the point is on, and 0 in N at exactly 0. The final clamp has zero gradient
     where it is active.
     """
-    NL = jnp.einsum("...c,lc->...l", N, light_dir)  # (..., L)
     NE = -N[..., 2:3]  # N.E with E = (0, 0, -1)
-    lit = (NL > 0) & (NE > 0)
-    back = (NL < 0) & (NE < 0)
-    contributes = lit | back
-    NL_used = jnp.where(contributes, jnp.abs(NL), 0)
-    # R.E = -R_z = L_z - 2 (N.L) N_z, independent of the flip.
-    RE = jnp.clip(light_dir[:, 2] - 2 * NL * N[..., 2:3], 0, 1)
-    specular = jnp.where(contributes, safe_pow(RE, spec), 0)
-    spec_sum = jnp.einsum("...l,lc->...c", specular, light_color)
-    diffuse_sum = jnp.einsum("...l,lc->...c", NL_used, light_color)
+    # One light at a time, summed in order as the course's loop does (L is static, at most
+    # 10); written out rather than as contractions, which fuse badly on the CPU.
+    spec_sum = jnp.zeros_like(N)
+    diffuse_sum = jnp.zeros_like(N)
+    for l in range(light_dir.shape[0]):
+        L, Ie = light_dir[l], light_color[l]
+        NL = N[..., 0:1] * L[0] + N[..., 1:2] * L[1] + N[..., 2:3] * L[2]
+        contributes = ((NL > 0) & (NE > 0)) | ((NL < 0) & (NE < 0))
+        # R.E = -R_z = L_z - 2 (N.L) N_z, independent of the flip.
+        RE = jnp.clip(L[2] - 2 * NL * N[..., 2:3], 0, 1)
+        spec_sum = spec_sum + jnp.where(contributes, safe_pow(RE, spec), 0) * Ie
+        diffuse_sum = diffuse_sum + jnp.where(contributes, jnp.abs(NL), 0) * Ie
     C = Ks * spec_sum + Kd * diffuse_sum + Ka * ambient
     return jnp.clip(C, 0, 1)
 

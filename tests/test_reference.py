@@ -42,3 +42,24 @@ def test_ppm_header_is_the_course_format(tmp_path):
     data = out.read_bytes()
     assert data.startswith(b"P6 256 256 255\n")
     assert len(data) == len(b"P6 256 256 255\n") + 256 * 256 * 3
+
+
+def test_cli_interp_override_gives_the_gouraud_reference(tmp_path):
+    require_shared()
+    p, g = tmp_path / "p.ppm", tmp_path / "g.ppm"
+    assert main(["render", str(SCENES / "pot4.cam.p.json"), "--interp", "color", "-o", str(p)]) == 0
+    assert main(["render", str(SCENES / "pot4.cam.g.json"), "-o", str(g)]) == 0
+    assert p.read_bytes() == g.read_bytes()
+
+
+def test_cli_default_scene_writes_png(tmp_path, capsys, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    assert main(["render"]) == 0
+    out = capsys.readouterr().out
+    assert "wrote render.png" in out and "built-in torus scene" in out
+    import imageio.v3 as iio
+
+    image = iio.imread(tmp_path / "render.png")
+    assert image.shape == (256, 256, 3)
+    drawn = ~np.all(image == BACKGROUND_8BIT, axis=-1)
+    assert 0.1 < drawn.mean() < 0.9  # the torus is on screen, not filling it

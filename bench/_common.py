@@ -1,0 +1,45 @@
+"""Timing helpers shared by the benchmarks (not part of the package)."""
+
+from __future__ import annotations
+
+import os
+import platform
+import time
+from pathlib import Path
+
+import jax
+import numpy as np
+
+SHARED = Path(__file__).resolve().parents[2] / "shared"
+
+
+def machine() -> str:
+    dev = jax.devices()[0]
+    return f"{platform.machine()} {os.cpu_count()} cores, JAX {jax.__version__} on {dev.platform}"
+
+
+def timed(fn, *args, repeats=20):
+    """(first-call seconds, median warm seconds over ``repeats`` calls) of fn(*args)."""
+    t0 = time.perf_counter()
+    jax.block_until_ready(fn(*args))
+    first = time.perf_counter() - t0
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        jax.block_until_ready(fn(*args))
+        times.append(time.perf_counter() - t0)
+    return first, float(np.median(times))
+
+
+def teapot_scene(interp="normals", size=256):
+    """pot4.cam.p from ../shared, resized; the built-in torus where ../shared is absent."""
+    import diffgz
+    from diffgz.presets import default_scene
+
+    path = SHARED / "scenes" / "pot4.cam.p.json"
+    if path.is_file():
+        scene, name = diffgz.load_scene(path), "teapot (pot4.asc, 896 triangles)"
+    else:
+        scene, name = default_scene(), "built-in torus (../shared absent)"
+    scene = scene.replace(width=size, height=size, interp=interp)
+    return scene, name
