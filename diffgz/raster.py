@@ -34,6 +34,8 @@ class Fragments(eqx.Module):
     depth:      (H, W, K) normalised screen z of the fragment, in [0, 1).
     background: (H, W) weight of the background colour (hard: 1 where nothing is drawn).
     overflow:   () int32 number of (triangle, tile) pairs that did not fit the capacity.
+    truncated:  () int32 number of pixels that had more than K candidate fragments, of which
+                only the K of largest weight were kept (soft mode; 0 in hard mode).
     """
 
     tri: Int[Array, "h w k"]
@@ -42,6 +44,7 @@ class Fragments(eqx.Module):
     depth: Float[Array, "h w k"]
     background: Float[Array, "h w"]
     overflow: Int[Array, ""]
+    truncated: Int[Array, ""]
 
 
 class _Setup(eqx.Module):
@@ -62,14 +65,15 @@ _A = (1, 2, 0)
 _B = (2, 0, 1)
 
 
-def _setup(screen, in_front, width, height, tile) -> _Setup:
+def _setup(screen, in_front, width, height, tile, grow=0.0) -> _Setup:
+    """grow: pixels by which the bounding boxes grow (soft coverage reaches outside)."""
     x, y, z = screen[..., 0], screen[..., 1], screen[..., 2]
     area2 = (x[:, 1] - x[:, 0]) * (y[:, 2] - y[:, 0]) - (x[:, 2] - x[:, 0]) * (y[:, 1] - y[:, 0])
     # Pixel centres that can be inside: ceil(min) .. floor(max), clipped to the image.
-    lo_x = jnp.maximum(jnp.ceil(jnp.min(x, axis=1)), 0)
-    hi_x = jnp.minimum(jnp.floor(jnp.max(x, axis=1)), width - 1)
-    lo_y = jnp.maximum(jnp.ceil(jnp.min(y, axis=1)), 0)
-    hi_y = jnp.minimum(jnp.floor(jnp.max(y, axis=1)), height - 1)
+    lo_x = jnp.maximum(jnp.ceil(jnp.min(x, axis=1) - grow), 0)
+    hi_x = jnp.minimum(jnp.floor(jnp.max(x, axis=1) + grow), width - 1)
+    lo_y = jnp.maximum(jnp.ceil(jnp.min(y, axis=1) - grow), 0)
+    hi_y = jnp.minimum(jnp.floor(jnp.max(y, axis=1) + grow), height - 1)
     finite = jnp.all(jnp.isfinite(screen), axis=(1, 2))
     # Zero-area triangles cover nothing: their edge functions vanish everywhere.
     valid = in_front & finite & (area2 != 0) & (lo_x <= hi_x) & (lo_y <= hi_y)
@@ -82,9 +86,9 @@ def _setup(screen, in_front, width, height, tile) -> _Setup:
     return _Setup(x, y, z, area2, valid, tile_lo, tile_span, n_tiles)
 
 
-def count_pairs(screen, in_front, width: int, height: int, tile: int = DEFAULT_TILE):
-    """Number of (triangle, tile) pairs the hard rasterizer will evaluate."""
-    return jnp.sum(_setup(screen, in_front, width, height, tile).n_tiles)
+def count_pairs(screen, in_front, width: int, height: int, tile: int = DEFAULT_TILE, grow=0.0):
+    """Number of (triangle, tile) pairs the rasterizer will evaluate."""
+    return jnp.sum(_setup(screen, in_front, width, height, tile, grow).n_tiles)
 
 
 def default_capacity(n_pairs: int) -> int:
@@ -131,6 +135,36 @@ def _pairs(s: _Setup, capacity: int, tile: int):
     return tri, tx * tile, ty * tile, live, overflow
 
 
+def _tile_pixels(tile: int, dtype):
+    """Pixel offsets (dx, dy) inside a tile, row-major, as int32 and as floats."""
+    d = jnp.arange(tile, dtype=jnp.int32)
+    dx, dy = jnp.tile(d, tile), jnp.repeat(d, tile)
+    return dx, dy, dx.astype(dtype), dy.astype(dtype)
+
+
+def select_top(pix, key, tri, n_pix: int, T: int, K: int):
+    """Per pixel, the K fragments with the largest key, best first: (n_pix, K) triangle ids.
+
+    pix: flat pixel index of each fragment (n_pix: dropped); key: its priority; tri: its
+    triangle. Ties go to the lower triangle index (the earlier triangle). Slots with no
+    fragment hold T. Each round is one scatter-max of the key and one scatter-min of the
+    triangle among the fragments at that maximum.
+    """
+    pix, key, tri = pix.ravel(), key.ravel(), tri.ravel()
+    low = -float("inf")
+    chosen = []
+    for _ in range(K):  # K is static and small
+        candidate = pix < n_pix
+        for c in chosen:  # not already taken by this pixel
+            candidate &= tri != c.at[pix].get(mode="fill", fill_value=T)
+        target = jnp.where(candidate, pix, n_pix)
+        best = jnp.full((n_pix,), low, key.dtype).at[target].max(jnp.where(candidate, key, low), mode="drop")
+        at_best = candidate & (key == best.at[target].get(mode="fill", fill_value=low))
+        winner = jnp.full((n_pix,), T, jnp.int32).at[jnp.where(at_best, pix, n_pix)].min(tri, mode="drop")
+        chosen.append(winner)
+    return jnp.stack(chosen, axis=-1)
+
+
 def rasterize_hard(
     screen: Float[Array, "t 3 3"],
     in_front,
@@ -167,10 +201,7 @@ def rasterize_hard(
     zy = jnp.sum(B * dZ, axis=1) / safe_area
     z0 = Z[:, 0] + jnp.sum(E0 * dZ, axis=1) / safe_area
 
-    d = jnp.arange(tile, dtype=jnp.int32)
-    dx = jnp.tile(d, tile)  # pixel offsets inside a tile, row-major
-    dy = jnp.repeat(d, tile)
-    fdx, fdy = dx.astype(dtype), dy.astype(dtype)
+    dx, dy, fdx, fdy = _tile_pixels(tile, dtype)
     E = E0[:, :, None] + A[:, :, None] * fdx + B[:, :, None] * fdy  # (P, 3, tile^2)
     inside = jnp.all(jnp.where(top_left[:, :, None], E >= 0, E > 0), axis=1)
     z = z0[:, None] + zx[:, None] * fdx + zy[:, None] * fdy
@@ -178,20 +209,16 @@ def rasterize_hard(
     py = oy_i[:, None] + dy
     keep = inside & live[:, None] & (px < width) & (py < height) & (z < 1)
     n_pix = width * height
-    pix = jnp.where(keep, py * width + px, n_pix)  # n_pix: dropped by the scatters
+    pix = jnp.where(keep, py * width + px, n_pix)
 
-    # z-buffer: min depth per pixel, then the earliest triangle among those at that depth
+    # The z-buffer: the least depth wins, and among equal depths the earliest triangle
     # (the sequential strict-< rule leaves exactly that one).
-    zbuf = jnp.ones((n_pix,), dtype).at[pix.ravel()].min(z.ravel(), mode="drop")
-    at_min = keep & (z == zbuf.at[pix].get(mode="fill", fill_value=2))
-    pix_min = jnp.where(at_min, pix, n_pix)
     tri_px = jnp.broadcast_to(tri[:, None], pix.shape)
-    winner = jnp.full((n_pix,), T, jnp.int32).at[pix_min.ravel()].min(tri_px.ravel(), mode="drop")
-    winner = winner.reshape(height, width)
+    winner = select_top(pix, -z, tri_px, n_pix, T, 1).reshape(height, width)
 
     covered = winner < T
     bary = barycentrics(screen, winner, width, height)
-    depth = jnp.where(covered, jnp.einsum("hwv,hwv->hw", bary, s.z[jnp.minimum(winner, T - 1)]), 1)
+    depth = jnp.where(covered, jnp.sum(bary * s.z[jnp.minimum(winner, T - 1)], axis=-1), 1)
     weight = covered.astype(dtype)
     return Fragments(
         tri=winner[..., None],
@@ -200,6 +227,7 @@ def rasterize_hard(
         depth=depth[..., None],
         background=1 - weight,
         overflow=overflow,
+        truncated=jnp.zeros((), jnp.int32),
     )
 
 
