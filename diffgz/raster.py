@@ -21,6 +21,8 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Float, Int
 
+from . import soft
+
 DEFAULT_TILE = 4
 
 
@@ -228,6 +230,72 @@ def rasterize_hard(
         background=1 - weight,
         overflow=overflow,
         truncated=jnp.zeros((), jnp.int32),
+    )
+
+
+def rasterize_soft(
+    screen: Float[Array, "t 3 3"],
+    in_front,
+    width: int,
+    height: int,
+    *,
+    sigma,
+    gamma,
+    K: int,
+    capacity: int,
+    tile: int = DEFAULT_TILE,
+) -> Fragments:
+    """Soft-coverage rasterization (``soft`` module docstring): K fragments per pixel.
+
+    Triangles are binned with their bounding boxes grown by sigma * CUTOFF pixels, where
+    coverage ends. For each (triangle, tile) pair every pixel's logit is
+    computed (not differentiated: it only chooses), the K largest per pixel are kept, and
+    those K are evaluated again, differentiably, into weights, barycentrics and depth.
+    """
+    T = screen.shape[0]
+    dtype = screen.dtype
+    fixed = jax.lax.stop_gradient(screen)
+    reach = jax.lax.stop_gradient(soft.CUTOFF * sigma)
+    s = _setup(fixed, in_front, width, height, tile, grow=reach)
+    tri, ox_i, oy_i, live, overflow = _pairs(s, capacity, tile)
+    dx, dy, fdx, fdy = _tile_pixels(tile, dtype)
+    px, py = ox_i[:, None] + dx, oy_i[:, None] + dy
+    d, _, z, ok = soft.soft_terms(
+        s.x[tri][:, None, :], s.y[tri][:, None, :], s.z[tri][:, None, :],
+        px.astype(dtype), py.astype(dtype),
+    )  # fmt: skip
+    near, far = soft.depth_range(fixed, s.valid)
+    key = soft.selection_key(d, soft.inverse_depth(z, near, far), sigma)
+    keep = live[:, None] & ok & (d > -reach) & (px < width) & (py < height) & (z >= 0) & (z < 1)
+    n_pix = width * height
+    pix = jnp.where(keep, py * width + px, n_pix)
+    tri_px = jnp.broadcast_to(tri[:, None], pix.shape)
+    chosen = select_top(pix, key, tri_px, n_pix, T, K).reshape(height, width, K)
+    candidates = jnp.zeros((n_pix,), jnp.int32).at[pix.ravel()].add(1, mode="drop")
+    truncated = jnp.sum(candidates > K).astype(jnp.int32)
+    return soft_fragments(screen, s.valid, chosen, sigma, gamma, near, far, overflow, truncated)
+
+
+def soft_fragments(screen, valid_tri, tri, sigma, gamma, near, far, overflow, truncated) -> Fragments:
+    """Differentiable soft fragments of chosen triangles ``tri`` (H, W, K) at each pixel."""
+    T = screen.shape[0]
+    height, width, _ = tri.shape
+    V = screen[jnp.minimum(tri, T - 1)]  # (H, W, K, 3, 3)
+    py, px = jnp.meshgrid(
+        jnp.arange(height, dtype=screen.dtype), jnp.arange(width, dtype=screen.dtype), indexing="ij"
+    )
+    d, bary, z, ok = soft.soft_terms(V[..., 0], V[..., 1], V[..., 2], px[..., None], py[..., None])
+    reach = jax.lax.stop_gradient(soft.CUTOFF * sigma)
+    valid = (tri < T) & valid_tri[jnp.minimum(tri, T - 1)] & ok & (d > -reach)
+    weight, background = soft.aggregate(d, soft.inverse_depth(z, near, far), valid, sigma, gamma)
+    return Fragments(
+        tri=jnp.where(valid, tri, T),
+        weight=weight,
+        bary=jnp.where(valid[..., None], bary, 0),
+        depth=jnp.where(valid, z, 1),
+        background=background,
+        overflow=overflow,
+        truncated=truncated,
     )
 
 

@@ -16,12 +16,16 @@ from .compose import compose
 from .display import background_color, ctoi
 from .errors import DiffgzError
 from .interpolate import interpolate, per_triangle
-from .raster import DEFAULT_TILE, Fragments, count_pairs, default_capacity, rasterize_hard
+from .raster import DEFAULT_TILE, Fragments, count_pairs, default_capacity, rasterize_hard, rasterize_soft
+from .soft import CUTOFF
 from .scene import Scene
 from .shade import renormalize, shade_vertices
 from .transform import compose_stacks, normals_to_image, to_screen
 
-MODES = ("hard",)
+MODES = ("hard", "soft")
+DEFAULT_SIGMA = 0.5  # pixels
+DEFAULT_GAMMA = 0.01  # of the scene's depth range
+DEFAULT_K = 4
 
 
 def stacks(scene: Scene):
@@ -48,30 +52,36 @@ def image_normals(scene: Scene):
 
 
 @eqx.filter_jit
-def _pair_count(scene: Scene, tile: int):
+def _pair_count(scene: Scene, tile: int, grow):
     screen, in_front = screen_space(scene)
-    return count_pairs(screen, in_front, scene.width, scene.height, tile)
+    return count_pairs(screen, in_front, scene.width, scene.height, tile, grow)
 
 
-def _is_traced(scene) -> bool:
-    return any(isinstance(x, jax.core.Tracer) for x in jax.tree_util.tree_leaves(scene))
+def _is_traced(tree) -> bool:
+    return any(isinstance(x, jax.core.Tracer) for x in jax.tree_util.tree_leaves(tree))
 
 
-def resolve_capacity(scene: Scene, tile: int = DEFAULT_TILE, capacity: int | None = None) -> int:
+def resolve_capacity(
+    scene: Scene, tile: int = DEFAULT_TILE, capacity: int | None = None, grow=0.0
+) -> int:
     """The (triangle, tile) pair capacity to compile for.
 
     Given: used as is. With concrete inputs: the pairs are counted first (a cheap pass) and
     rounded up to a power of two. Under a caller's jit (traced inputs): a bound from the
-    static sizes, 4 pairs a triangle plus 2 a tile; ``render`` raises if it overflows.
+    static sizes, 4 pairs a triangle (more for grown boxes) plus 2 a tile; rasterize raises
+    if it overflows. grow: pixels by which soft mode grows the boxes (sigma * CUTOFF).
     """
     if capacity is not None:
-        if int(capacity) < 1:
-            raise DiffgzError(f"capacity must be a positive integer, got {capacity}")
-        return int(capacity)
-    if _is_traced(scene):
+        if isinstance(capacity, bool) or not isinstance(capacity, int) or capacity < 1:
+            raise DiffgzError(f"capacity must be a positive integer, got {capacity!r}")
+        return capacity
+    if _is_traced((scene, grow)):
+        if _is_traced(grow):
+            raise DiffgzError("under jit with a traced sigma, pass capacity= (the pair list size)")
         n_tiles = -(-scene.width // tile) * -(-scene.height // tile)
-        return default_capacity(4 * scene.mesh.positions.shape[0] + 2 * n_tiles)
-    return default_capacity(int(_pair_count(scene, tile)))
+        per_triangle = 4 * (1 + 2 * float(grow) / tile) ** 2
+        return default_capacity(int(per_triangle * scene.mesh.positions.shape[0]) + 2 * n_tiles)
+    return default_capacity(int(_pair_count(scene, tile, grow)))
 
 
 def _check_overflow(fragments: Fragments, capacity: int) -> Fragments:
@@ -84,37 +94,52 @@ def _check_overflow(fragments: Fragments, capacity: int) -> Fragments:
 
 
 @eqx.filter_jit
-def _rasterize(scene: Scene, mode: str, tile: int, capacity: int, check: bool) -> Fragments:
+def _rasterize(scene: Scene, mode, tile, capacity, check, sigma, gamma, K) -> Fragments:
     screen, in_front = screen_space(scene)
-    fragments = rasterize_hard(
-        screen, in_front, scene.width, scene.height, capacity=capacity, tile=tile
-    )
+    size = dict(width=scene.width, height=scene.height, capacity=capacity, tile=tile)
+    if mode == "hard":
+        fragments = rasterize_hard(screen, in_front, **size)
+    else:
+        fragments = rasterize_soft(screen, in_front, sigma=sigma, gamma=gamma, K=K, **size)
     return _check_overflow(fragments, capacity) if check else fragments
-
-
-def _check_mode(mode):
-    if mode not in MODES:
-        raise DiffgzError(f"unknown mode {mode!r}: expected one of {', '.join(MODES)}")
 
 
 def rasterize(
     scene: Scene,
     mode: str = "hard",
     *,
+    sigma=DEFAULT_SIGMA,
+    gamma=DEFAULT_GAMMA,
+    K: int = DEFAULT_K,
     tile: int = DEFAULT_TILE,
     capacity: int | None = None,
     check: bool = True,
 ) -> Fragments:
     """Fragments of the scene's triangles (see ``raster.Fragments``).
 
-    mode: "hard" (the course's rasterizer). tile: tile size in pixels for binning.
-    capacity: static size of the (triangle, tile) pair list (see ``resolve_capacity``).
-    check: raise when pairs overflowed the capacity; with False, ``Fragments.overflow``
-    counts them and the image is incomplete.
+    mode: "hard" (the course's rasterizer, K = 1) or "soft" (``soft`` module: coverage
+    a smoothstep of d / sigma over [-sigma, sigma], sigma in pixels; soft depth order with
+    temperature gamma, a fraction of the scene's depth range; K candidates per pixel). sigma and gamma may be traced.
+    tile: tile size in pixels for binning. capacity: static size of the (triangle, tile)
+    pair list (see ``resolve_capacity``). check: raise when pairs overflowed the capacity;
+    with False, ``Fragments.overflow`` counts them and the image is incomplete.
     """
-    _check_mode(mode)
-    capacity = resolve_capacity(scene, tile, capacity)
-    return _rasterize(scene, mode, tile, capacity, check)
+    if mode not in MODES:
+        raise DiffgzError(f"unknown mode {mode!r}: expected one of {', '.join(MODES)}")
+    if mode == "hard":
+        sigma = gamma = None
+        K, grow = 1, 0.0
+    else:
+        if isinstance(K, bool) or not isinstance(K, int) or K < 1:
+            raise DiffgzError(f"K (candidates per pixel) must be a positive integer, got {K!r}")
+        for name, value in (("sigma", sigma), ("gamma", gamma)):
+            if not _is_traced(value) and not float(value) > 0:
+                raise DiffgzError(f"{name} must be positive, got {value!r}")
+        grow = sigma * CUTOFF if _is_traced(sigma) else float(sigma) * CUTOFF
+        sigma = jnp.asarray(sigma, scene.dtype)  # traced, so a sweep compiles once
+        gamma = jnp.asarray(gamma, scene.dtype)
+    capacity = resolve_capacity(scene, tile, capacity, grow)
+    return _rasterize(scene, mode, tile, capacity, check, sigma, gamma, K)
 
 
 @eqx.filter_jit
@@ -146,14 +171,19 @@ def render(
     scene: Scene,
     mode: str = "hard",
     *,
+    sigma=DEFAULT_SIGMA,
+    gamma=DEFAULT_GAMMA,
+    K: int = DEFAULT_K,
     tile: int = DEFAULT_TILE,
     capacity: int | None = None,
 ) -> jax.Array:
-    """The float image (H, W, 3) of a scene: ``shade(rasterize(scene), scene)``.
+    """The float image (H, W, 3) of a scene: ``shade(rasterize(scene, ...), scene)``.
 
-    In hard mode, ``display(render(scene))`` is the course's 12-bit display exactly.
+    In hard mode, ``display(render(scene))`` is the course's 12-bit display exactly. See
+    ``rasterize`` for the soft mode's sigma, gamma and K.
     """
-    return shade(rasterize(scene, mode, tile=tile, capacity=capacity), scene)
+    fragments = rasterize(scene, mode, sigma=sigma, gamma=gamma, K=K, tile=tile, capacity=capacity)
+    return shade(fragments, scene)
 
 
 def display(image) -> jax.Array:

@@ -11,9 +11,7 @@ def _tiny(dtype):
 
 def safe_norm(v, axis=-1, keepdims=False):
     """Euclidean norm whose gradient at v = 0 is 0 instead of NaN."""
-    sq = jnp.sum(v * v, axis=axis, keepdims=keepdims)
-    positive = sq > 0
-    return jnp.where(positive, jnp.sqrt(jnp.where(positive, sq, 1)), 0)
+    return safe_sqrt(jnp.sum(v * v, axis=axis, keepdims=keepdims))
 
 
 def safe_normalize(v, axis=-1):
@@ -39,3 +37,9 @@ def safe_pow(base, exponent):
     value = jnp.power(jnp.where(positive, base, 1), exponent)
     at_zero = jnp.where(exponent == 0, 1, 0).astype(value.dtype)
     return jnp.where(positive, value, at_zero)
+
+
+def safe_sqrt(x):
+    """sqrt(x) for x >= 0 whose gradient at x = 0 is 0 instead of Inf."""
+    positive = x > 0
+    return jnp.where(positive, jnp.sqrt(jnp.where(positive, x, 1)), 0)

@@ -1,0 +1,134 @@
+"""Soft coverage: fragments whose weights are smooth functions of the geometry.
+
+For a pixel centre p and a triangle with signed distance d (pixels; positive inside) from p
+to its boundary, screen depth z at p (from the triangle's plane with barycentrics clipped to
+the triangle, as SoftRas does) and normalised inverse depth z' = (z_far - z) / (z_far -
+z_near) in [0, 1] (1 nearest; z_near, z_far the scene's depth range, held constant):
+
+    coverage      D_k   = S((1 + d_k / sigma) / 2), S the smootherstep (``coverage``)
+    depth order   P_jk  = sigmoid((z'_j - z'_k) / gamma)  soft "j is nearer than k": the
+                          softmax of z' / gamma over the pair {j, k}
+    transmittance T_k   = 1 - min(1, sum_{j != k} D_j P_jk)   what the others leave of k
+    weights       w_k   = alpha D_k T_k / sum_j D_j T_j
+    alpha               = min(1, sum_k D_k)       (coverage of the union of the candidates)
+    pixel         C     = sum_k w_k C_k + (1 - alpha) C_bg   (the background term)
+
+The coverage is a documented equivalent of SoftRas's sigmoid(d / sigma): the same shape
+(1/2 on the edge, D(d) + D(-d) = 1), but exactly 0 beyond sigma outside and 1 beyond sigma
+inside, so there is no cut-off to choose, bounding boxes grow by sigma only (not by the
+~9 sigma where a sigmoid becomes negligible), and the band where soft and hard differ is
+2 sigma wide instead of ~10 sigma (teapot, sigma = 0.01 px: the sigmoid left 0.35% of the
+pixels more than 1/255 off the hard image).
+
+Why not SoftRas's single softmax over l_k = log D_k + z'_k / gamma (and a background
+logit)? There a faint nearer triangle takes a covered pixel whenever D exp(delta z' / gamma)
+beats the covering one, i.e. within sigma delta z' / gamma pixels of every silhouette
+(measured on the teapot at sigma = 0.01, gamma = 0.003: 0.38% of pixels off by more than
+1/255, against 0.1% here), and its alpha 1 - prod (1 - D_k) lets the background through a
+quarter of every seam between two triangles (D = 1/2 each). Here a faint triangle is weighed
+by its own coverage, two triangles meeting at a seam share the pixel (D_A + D_B = 1 there),
+a seam hides what is behind it, and a nearer triangle's soft edge blends with what it covers.
+As sigma and gamma go to 0, D, P and alpha go to 0 or 1 and the pixel to the nearest
+covering triangle: the hard image.
+
+Discontinuities, by construction: coverage has compact support, so there is none at its
+reach; only the K candidates of largest selection_key are kept per pixel (the
+count of pixels that had more is reported); triangles with zero area or a vertex behind the
+eye draw nothing; d has a kink where the nearest edge changes, and its gradient at d = 0
+exactly is 0.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+from .safe import safe_sqrt
+
+CUTOFF = 1.0  # coverage reaches sigma * CUTOFF pixels outside a triangle, and no further
+TRANSMITTANCE_FLOOR = 1e-6  # keeps weights defined when 3 or more layers coincide exactly
+
+
+def soft_terms(x, y, z, px, py):
+    """Signed distance, clipped barycentrics and depth of triangles at points.
+
+    x, y, z: (..., 3) screen coordinates of each triangle's vertices; px, py: points,
+    broadcastable against x[..., 0]. Returns d (...), the signed distance from the point to
+    the triangle's boundary (positive inside), bary (..., 3) clipped to the triangle and
+    renormalised (equal to the plane's barycentrics inside), z (...) interpolated with them,
+    and ok (...), False for zero-area triangles.
+    """
+    x0, x1, x2 = x[..., 0], x[..., 1], x[..., 2]
+    y0, y1, y2 = y[..., 0], y[..., 1], y[..., 2]
+    area2 = (x1 - x0) * (y2 - y0) - (x2 - x0) * (y1 - y0)
+    ok = area2 != 0
+    inv_area = 1 / jnp.where(ok, area2, 1)  # E / area2: the barycentrics, either winding
+    distances, bary = [], []
+    for (xa, ya), (xb, yb) in (((x1, y1), (x2, y2)), ((x2, y2), (x0, y0)), ((x0, y0), (x1, y1))):
+        ex, ey = xb - xa, yb - ya
+        rx, ry = px - xa, py - ya
+        bary.append((ex * ry - ey * rx) * inv_area)  # positive inside
+        length2 = ex * ex + ey * ey
+        t = jnp.clip((rx * ex + ry * ey) / jnp.where(length2 > 0, length2, 1), 0, 1)
+        qx, qy = rx - t * ex, ry - t * ey
+        distances.append(qx * qx + qy * qy)
+    b = jnp.stack(bary, axis=-1)
+    inside = jnp.all(b > 0, axis=-1)
+    dist = safe_sqrt(jnp.minimum(jnp.minimum(distances[0], distances[1]), distances[2]))
+    d = jnp.where(inside, dist, -dist)
+    clipped = jnp.maximum(b, 0)
+    total = jnp.sum(clipped, axis=-1, keepdims=True)
+    clipped = clipped / jnp.where(total > 0, total, 1)
+    z_at = z[..., 0] + clipped[..., 1] * (z[..., 1] - z[..., 0]) + clipped[..., 2] * (z[..., 2] - z[..., 0])
+    return d, clipped, z_at, ok
+
+
+def depth_range(screen, in_front):
+    """(z_near, z_far) over the vertices of triangles in front of the eye, held constant."""
+    z = jax.lax.stop_gradient(screen[..., 2])
+    front = in_front[:, None]
+    near = jnp.min(jnp.where(front, z, jnp.inf))
+    far = jnp.max(jnp.where(front, z, -jnp.inf))
+    near = jnp.where(jnp.isfinite(near), near, 0)
+    far = jnp.where(jnp.isfinite(far), far, 1)
+    return near, far
+
+
+def inverse_depth(z, near, far):
+    """z' = (far - z) / (far - near): 1 at the nearest vertex, 0 at the farthest."""
+    span = far - near
+    return (far - z) / jnp.where(span > 0, span, 1)
+
+
+def coverage(d, sigma):
+    """D = S((1 + d / sigma) / 2), S the smootherstep 6t^5 - 15t^4 + 10t^3 on [0, 1].
+
+    0 for d <= -sigma, 1 for d >= sigma, 1/2 on the edge, S(x) + S(-x) = 1 (two triangles
+    sharing an edge cover its pixels exactly once), twice continuously differentiable.
+    """
+    t = jnp.clip((1 + d / sigma) / 2, 0, 1)
+    return t * t * t * (t * (6 * t - 15) + 10)
+
+
+def selection_key(d, z_prime, sigma):
+    """Which K candidates a pixel keeps: coverage first, then nearness (z' in [0, 1])."""
+    return 2 * coverage(d, sigma) + z_prime
+
+
+def aggregate(d, z_prime, valid, sigma, gamma):
+    """Fragment weights (..., K) and background weight (...) from (..., K) candidates.
+
+    See the module docstring for the formulas; invalid slots weigh exactly 0.
+    """
+    D = jnp.where(valid, coverage(d, sigma), 0)
+    # in_front[j, k]: soft "candidate j is nearer than k", a two-way softmax of z' / gamma.
+    in_front = jax.nn.sigmoid((z_prime[..., :, None] - z_prime[..., None, :]) / gamma)
+    K = d.shape[-1]
+    others = 1 - jnp.eye(K, dtype=d.dtype)
+    occlusion = jnp.sum(D[..., :, None] * in_front * others, axis=-2)  # over j, for each k
+    transmittance = 1 - jnp.minimum(occlusion, 1)
+    omega = D * (transmittance + TRANSMITTANCE_FLOOR)
+    total = jnp.sum(omega, axis=-1, keepdims=True)
+    alpha = jnp.minimum(jnp.sum(D, axis=-1), 1)
+    weight = alpha[..., None] * omega / jnp.where(total > 0, total, 1)
+    return weight, 1 - alpha
