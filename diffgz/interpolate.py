@@ -8,24 +8,11 @@ rasterization puts in ``Fragments.bary``.
 
 from __future__ import annotations
 
-import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Float
 
 from .raster import Fragments
-
-
-def _materialized(values):
-    """``values``, computed once into memory before the per-pixel gather.
-
-    XLA on the CPU fuses the elementwise work that produces per-vertex values into the
-    gather that reads them, so the lighting of T x 3 vertices is redone for every pixel
-    (Gouraud at 1024^2: 32 ms instead of 1.7 ms); an optimization_barrier does not stop
-    it, a conditional does. The predicate is false only when the first value is NaN, and
-    then the result is all NaN, as it would be anyway.
-    """
-    first = values.reshape(-1)[0]
-    return jax.lax.cond(first == first, lambda v: v, lambda v: jnp.full_like(v, jnp.nan), values)
+from .safe import materialized
 
 
 def interpolate(attributes: Float[Array, "t 3 c"], fragments: Fragments) -> Float[Array, "h w k c"]:
@@ -34,7 +21,7 @@ def interpolate(attributes: Float[Array, "t 3 c"], fragments: Fragments) -> Floa
     Fragments with no triangle (tri == T) get 0 (their barycentrics are 0).
     """
     T = attributes.shape[0]
-    per_vertex = _materialized(attributes)[jnp.minimum(fragments.tri, T - 1)]  # (H, W, K, 3, C)
+    per_vertex = materialized(attributes)[jnp.minimum(fragments.tri, T - 1)]  # (H, W, K, 3, C)
     a0, a1, a2 = per_vertex[..., 0, :], per_vertex[..., 1, :], per_vertex[..., 2, :]
     b = fragments.bary
     # a0 + b1 (a1 - a0) + b2 (a2 - a0): the same plane (the b_k sum to 1), rounded more
@@ -46,4 +33,4 @@ def interpolate(attributes: Float[Array, "t 3 c"], fragments: Fragments) -> Floa
 def per_triangle(values: Float[Array, "t c"], fragments: Fragments) -> Float[Array, "h w k c"]:
     """Per-triangle values (T, C) at every fragment (flat shading): (H, W, K, C)."""
     T = values.shape[0]
-    return _materialized(values)[jnp.minimum(fragments.tri, T - 1)]
+    return materialized(values)[jnp.minimum(fragments.tri, T - 1)]

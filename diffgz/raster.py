@@ -22,6 +22,7 @@ import jax.numpy as jnp
 from jaxtyping import Array, Float, Int
 
 from . import soft
+from .safe import materialized
 
 DEFAULT_TILE = 4
 
@@ -211,7 +212,9 @@ def rasterize_hard(
     py = oy_i[:, None] + dy
     keep = inside & live[:, None] & (px < width) & (py < height) & (z < 1)
     n_pix = width * height
-    pix = jnp.where(keep, py * width + px, n_pix)
+    # Only what the key needs is materialised: XLA would recompute it in every scatter.
+    z = materialized(jnp.where(keep, z, jnp.inf))
+    pix = jnp.where(z < jnp.inf, py * width + px, n_pix)
 
     # The z-buffer: the least depth wins, and among equal depths the earliest triangle
     # (the sequential strict-< rule leaves exactly that one).
@@ -268,7 +271,8 @@ def rasterize_soft(
     key = soft.selection_key(d, soft.inverse_depth(z, near, far), sigma)
     keep = live[:, None] & ok & (d > -reach) & (px < width) & (py < height) & (z >= 0) & (z < 1)
     n_pix = width * height
-    pix = jnp.where(keep, py * width + px, n_pix)
+    key = materialized(jnp.where(keep, key, -jnp.inf))
+    pix = jnp.where(key > -jnp.inf, py * width + px, n_pix)
     tri_px = jnp.broadcast_to(tri[:, None], pix.shape)
     chosen = select_top(pix, key, tri_px, n_pix, T, K).reshape(height, width, K)
     candidates = jnp.zeros((n_pix,), jnp.int32).at[pix.ravel()].add(1, mode="drop")

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import jax
 import jax.numpy as jnp
 
 
@@ -43,3 +44,25 @@ def safe_sqrt(x):
     """sqrt(x) for x >= 0 whose gradient at x = 0 is 0 instead of Inf."""
     positive = x > 0
     return jnp.where(positive, jnp.sqrt(jnp.where(positive, x, 1)), 0)
+
+
+def materialized(values):
+    """``values`` (a pytree with a floating leaf), computed once into memory before the
+    gathers and scatters that read it.
+
+    XLA on the CPU fuses the elementwise work that produces an array into each gather or
+    scatter that reads it, so that work is redone for every read: the lighting of T x 3
+    vertices for every pixel (Gouraud at 1024^2: 32 ms instead of 1.7 ms), the soft
+    coverage of every fragment in every selection round (70 ms instead of 5). An
+    optimization_barrier does not stop it; a conditional does. The predicate is false only
+    when the first floating value is NaN, and then every floating result is NaN.
+    """
+    leaves = jax.tree_util.tree_leaves(values)
+    first = next(a for a in leaves if jnp.issubdtype(a.dtype, jnp.floating)).reshape(-1)[0]
+
+    def poisoned(v):
+        return jax.tree_util.tree_map(
+            lambda a: jnp.full_like(a, jnp.nan) if jnp.issubdtype(a.dtype, jnp.floating) else a, v
+        )
+
+    return jax.lax.cond(first == first, lambda v: v, poisoned, values)

@@ -121,11 +121,18 @@ def aggregate(d, z_prime, valid, sigma, gamma):
     See the module docstring for the formulas; invalid slots weigh exactly 0.
     """
     D = jnp.where(valid, coverage(d, sigma), 0)
-    # in_front[j, k]: soft "candidate j is nearer than k", a two-way softmax of z' / gamma.
-    in_front = jax.nn.sigmoid((z_prime[..., :, None] - z_prime[..., None, :]) / gamma)
     K = d.shape[-1]
-    others = 1 - jnp.eye(K, dtype=d.dtype)
-    occlusion = jnp.sum(D[..., :, None] * in_front * others, axis=-2)  # over j, for each k
+    # occlusion_k = sum_{j != k} D_j P_jk, with P_jk = sigmoid((z'_j - z'_k) / gamma) the
+    # soft "j is nearer than k" (a two-way softmax of z' / gamma) and P_kj = 1 - P_jk:
+    # K (K - 1) / 2 sigmoids, written out (K is static and small).
+    Dk = [D[..., k] for k in range(K)]
+    occlusion = [jnp.zeros_like(Dk[0]) for _ in range(K)]
+    for j in range(K):
+        for k in range(j + 1, K):
+            P_jk = jax.nn.sigmoid((z_prime[..., j] - z_prime[..., k]) / gamma)
+            occlusion[k] = occlusion[k] + Dk[j] * P_jk
+            occlusion[j] = occlusion[j] + Dk[k] * (1 - P_jk)
+    occlusion = jnp.stack(occlusion, axis=-1)
     transmittance = 1 - jnp.minimum(occlusion, 1)
     omega = D * (transmittance + TRANSMITTANCE_FLOOR)
     total = jnp.sum(omega, axis=-1, keepdims=True)
