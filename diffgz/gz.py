@@ -33,10 +33,10 @@ from .scene import (
     MAX_RES,
     Camera,
     Lights,
-    Material,
     Mesh,
     Scene,
     default_camera,
+    material,
 )
 
 GZ_SUCCESS, GZ_FAILURE = 0, 1
@@ -382,7 +382,7 @@ def to_scene(render_: GzRender, dtype=jnp.float32) -> Scene:
             f(np.asarray([l.color for l in render_.lights]).reshape(-1, 3)),
         ),
         ambient=f(render_.ambientlight.color),
-        material=Material(f(render_.Ka), f(render_.Kd), f(render_.Ks), f(render_.spec)),
+        material=material(render_.Ka, render_.Kd, render_.Ks, render_.spec, dtype),
         width=render_.display.xres,
         height=render_.display.yres,
         interp=interp,

@@ -9,7 +9,7 @@ from __future__ import annotations
 import jax.numpy as jnp
 import numpy as np
 
-from .scene import Camera, Lights, Material, Mesh, Scene
+from .scene import Camera, Lights, Mesh, Scene, material
 
 # Application4.cpp, the "#if 1" camera block.
 APP4_CAMERA = {
@@ -67,7 +67,7 @@ def application4_scene(mesh: Mesh, width=256, height=256, interp="normals", dtyp
         camera=Camera(*(f(APP4_CAMERA[k]) for k in ("position", "lookat", "worldup", "fov"))),
         lights=Lights(f([d for d, _ in APP4_LIGHTS]), f([c for _, c in APP4_LIGHTS])),
         ambient=f(APP4_AMBIENT),
-        material=Material(*(f(APP4_MATERIAL[k]) for k in ("ka", "kd", "ks", "spec"))),
+        material=material(*(APP4_MATERIAL[k] for k in ("ka", "kd", "ks", "spec")), dtype=dtype),
         width=width,
         height=height,
         interp=interp,

@@ -11,6 +11,7 @@ A scene file (the format of ../shared/scenes/*.json) is a JSON object:
     ambient         ambient light colour [r, g, b]                        (default: 0)
     material        {ka, kd, ks: [r, g, b], spec: number >= 0}            (default: the
                     renderer's Ka 0.1, Kd (0.7, 0.6, 0.5), Ks (0.2, 0.3, 0.4), s 32)
+                    an all-zero Ks leaves the specular term out (no power evaluated)
     interp          "flat" | "color" | "normals"                          (default "flat")
     background      12-bit RGB, integers in 0..4095                       (default
                     (2048, 1792, 1536), the references' background)
@@ -71,10 +72,23 @@ class Lights(eqx.Module):
 
 
 class Material(eqx.Module):
+    """Ka, Kd, Ks (3,) and the specular power s ().
+
+    ks = None is a scene without a specular term: shading evaluates no power at all (a
+    structural, static choice). ``material(...)`` makes it so for an all-zero Ks; to fit Ks
+    from zero, give it an array.
+    """
+
     ka: Float[Array, "3"]
     kd: Float[Array, "3"]
-    ks: Float[Array, "3"]
+    ks: Float[Array, "3"] | None
     spec: Float[Array, ""]
+
+
+def material(ka, kd, ks, spec, dtype=jnp.float32) -> Material:
+    """A Material; an all-zero Ks is left out (ks = None), so it costs nothing."""
+    ks = None if not np.any(np.asarray(ks)) else jnp.asarray(ks, dtype)
+    return Material(jnp.asarray(ka, dtype), jnp.asarray(kd, dtype), ks, jnp.asarray(spec, dtype))
 
 
 class Scene(eqx.Module):
@@ -235,11 +249,12 @@ def scene_from_dict(data, base_dir=".", source="<scene>", dtype=jnp.float32) -> 
 
     md = dict(DEFAULT_MATERIAL)
     md.update(c.obj(data.get("material", {}), "material", ("ka", "kd", "ks", "spec")))
-    material = Material(
-        ka=jnp.asarray(c.vector(list(md["ka"]), "material.ka", lo=0), dtype),
-        kd=jnp.asarray(c.vector(list(md["kd"]), "material.kd", lo=0), dtype),
-        ks=jnp.asarray(c.vector(list(md["ks"]), "material.ks", lo=0), dtype),
-        spec=jnp.asarray(c.number(md["spec"], "material.spec", lo=0), dtype),
+    mat = material(
+        ka=c.vector(list(md["ka"]), "material.ka", lo=0),
+        kd=c.vector(list(md["kd"]), "material.kd", lo=0),
+        ks=c.vector(list(md["ks"]), "material.ks", lo=0),
+        spec=c.number(md["spec"], "material.spec", lo=0),
+        dtype=dtype,
     )
 
     interp = data.get("interp", "flat")
@@ -262,7 +277,7 @@ def scene_from_dict(data, base_dir=".", source="<scene>", dtype=jnp.float32) -> 
         camera=camera,
         lights=lights,
         ambient=ambient,
-        material=material,
+        material=mat,
         width=width,
         height=height,
         interp=interp,

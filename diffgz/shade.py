@@ -47,10 +47,13 @@ def lighting(
         contributes = ((NL > 0) & (NE > 0)) | ((NL < 0) & (NE < 0))
         # R.E = -R_z = L_z - 2 (N.L) N_z, independent of the flip.
         RE = jnp.clip(L[2] - 2 * NL * N[..., 2:3], 0, 1)
-        spec_sum = spec_sum + jnp.where(contributes, safe_pow(RE, spec), 0) * Ie
+        if Ks is not None:  # static: a scene without a specular term evaluates no power
+            spec_sum = spec_sum + jnp.where(contributes, safe_pow(RE, spec), 0) * Ie
         diffuse_sum = diffuse_sum + jnp.where(contributes, jnp.abs(NL), 0) * Ie
-    C = Ks * spec_sum + Kd * diffuse_sum + Ka * ambient
-    return jnp.clip(C, 0, 1)
+    C = Kd * diffuse_sum
+    if Ks is not None:
+        C = Ks * spec_sum + C
+    return jnp.clip(C + Ka * ambient, 0, 1)
 
 
 def shade_vertices(normals_image, material, lights, ambient):
