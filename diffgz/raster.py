@@ -267,7 +267,7 @@ def rasterize_soft(
         s.x[tri][:, None, :], s.y[tri][:, None, :], s.z[tri][:, None, :],
         px.astype(dtype), py.astype(dtype),
     )  # fmt: skip
-    near, far = soft.depth_range(fixed, s.valid)
+    near, far = soft.depth_range(screen, s.valid)
     key = soft.selection_key(d, soft.inverse_depth(z, near, far), sigma)
     keep = live[:, None] & ok & (d > -reach) & (px < width) & (py < height) & (z >= 0) & (z < 1)
     n_pix = width * height

@@ -3,7 +3,7 @@
 For a pixel centre p and a triangle with signed distance d (pixels; positive inside) from p
 to its boundary, screen depth z at p (from the triangle's plane with barycentrics clipped to
 the triangle, as SoftRas does) and normalised inverse depth z' = (z_far - z) / (z_far -
-z_near) in [0, 1] (1 nearest; z_near, z_far the scene's depth range, held constant):
+z_near) in [0, 1] (1 nearest; z_near, z_far the scene's depth range):
 
     coverage      D_k   = S((1 + d_k / sigma) / 2), S the smootherstep (``coverage``)
     depth order   P_jk  = sigmoid((z'_j - z'_k) / gamma)  soft "j is nearer than k": the
@@ -84,8 +84,12 @@ def soft_terms(x, y, z, px, py):
 
 
 def depth_range(screen, in_front):
-    """(z_near, z_far) over the vertices of triangles in front of the eye, held constant."""
-    z = jax.lax.stop_gradient(screen[..., 2])
+    """(z_near, z_far) over the vertices of triangles in front of the eye.
+
+    They move with the geometry (their gradient goes to the nearest and farthest vertex), so
+    that gradients are those of the function rendered.
+    """
+    z = screen[..., 2]
     front = in_front[:, None]
     near = jnp.min(jnp.where(front, z, jnp.inf))
     far = jnp.max(jnp.where(front, z, -jnp.inf))

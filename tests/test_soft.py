@@ -1,0 +1,205 @@
+"""Soft mode: gradients against finite differences (float64), convergence to the hard image,
+finite values everywhere, and the hard/soft split of rasterize and shade."""
+
+from __future__ import annotations
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import diffgz
+from conftest import SCENES, require_shared
+from diffgz.presets import default_scene
+from diffgz.scene import Camera, Lights, Material, Mesh, Scene
+
+TEAPOTS = ["pot4.cam.p", "pot4.cam.g", "pot4.p", "pot4.g"]
+
+
+def small_scene(dtype):
+    """Four triangles under a perspective camera: two overlapping at different depths, and a
+    pair sharing an edge; Phong, two lights, a model matrix."""
+    p = np.array(
+        [
+            [[-1.2, -1.0, 0.2], [1.1, -0.8, 0.0], [-0.1, 1.2, 0.1]],
+            [[-0.4, -0.3, -0.6], [0.9, 0.2, -0.5], [0.1, 0.9, -0.7]],
+            [[0.3, -1.3, 0.4], [1.4, -1.2, 0.5], [1.3, 0.0, 0.3]],
+            [[0.3, -1.3, 0.4], [1.3, 0.0, 0.3], [0.5, -0.2, 0.6]],
+        ]
+    )
+    n = np.array(
+        [
+            [[-0.2, -0.1, -1.0], [0.3, -0.2, -1.0], [0.0, 0.4, -1.0]],
+            [[0.1, 0.1, -1.0], [0.4, 0.0, -1.0], [-0.3, 0.2, -1.0]],
+            [[0.0, -0.3, -1.0], [0.2, -0.2, -1.0], [0.1, 0.3, -1.0]],
+            [[0.0, -0.3, -1.0], [0.1, 0.3, -1.0], [-0.2, 0.1, -1.0]],
+        ]
+    )
+    f = lambda v: jnp.asarray(v, dtype)  # noqa: E731
+    c, s = np.cos(0.3), np.sin(0.3)
+    rot = [[c, 0, s, 0.1], [0, 1, 0, -0.1], [-s, 0, c, 0.2], [0, 0, 0, 1]]
+    return Scene(
+        mesh=Mesh(f(p), f(n)),
+        matrices=f([rot]),
+        camera=Camera(f([0.4, 0.3, -6.0]), f([0.0, 0.0, 0.0]), f([0.05, 1.0, 0.0]), f(38.0)),
+        lights=Lights(f([[0.3, 0.4, -0.8], [-0.6, 0.1, -0.7]]), f([[0.6, 0.5, 0.4], [0.2, 0.3, 0.5]])),
+        ambient=f([0.2, 0.25, 0.3]),
+        material=Material(f([0.1, 0.15, 0.2]), f([0.5, 0.4, 0.3]), f([0.3, 0.2, 0.25]), f(6.0)),
+        width=24,
+        height=24,
+        interp="normals",
+        background=(1000, 1500, 2000),
+    )
+
+
+PARAMETERS = {
+    "ka": lambda s: s.material.ka,
+    "kd": lambda s: s.material.kd,
+    "ks": lambda s: s.material.ks,
+    "spec": lambda s: s.material.spec,
+    "light colour": lambda s: s.lights.color,
+    "light direction": lambda s: s.lights.direction,
+    "ambient": lambda s: s.ambient,
+    "camera position": lambda s: s.camera.position,
+    "fov": lambda s: s.camera.fov,
+    "matrix entry": lambda s: s.matrices,
+    "vertex positions": lambda s: s.mesh.positions,
+}
+
+
+@pytest.mark.parametrize("name", sorted(PARAMETERS))
+def test_gradient_matches_central_differences_float64(name):
+    with jax.enable_x64(True):
+        scene = small_scene(jnp.float64)
+        rng = np.random.default_rng(7)
+        pixel_weights = jnp.asarray(rng.normal(size=(24, 24, 3)))
+        kw = dict(sigma=1.5, gamma=0.05, K=4, capacity=1024)  # K = T: nothing truncated
+
+        def loss(s):
+            return jnp.sum(pixel_weights * diffgz.render(s, "soft", **kw))
+
+        where = PARAMETERS[name]
+        x0 = where(scene)
+
+        @jax.jit
+        def loss_at(x):
+            return loss(eqx.tree_at(where, scene, x))
+
+        grad = np.asarray(jax.grad(loss_at)(x0))
+        assert np.all(np.isfinite(grad)) and np.any(grad != 0)
+        directions = [np.eye(x0.size)[i].reshape(x0.shape) for i in range(min(x0.size, 6))]
+        if name == "matrix entry":
+            directions = [np.zeros((1, 4, 4))]
+            directions[0][0, 0, 2] = 1.0
+        if name == "vertex positions":
+            directions = [rng.normal(size=x0.shape) for _ in range(3)]
+        h = 1e-6
+        for v in directions:
+            fd = (loss_at(x0 + h * v) - loss_at(x0 - h * v)) / (2 * h)
+            analytic = float(np.sum(grad * v))
+            rel = abs(analytic - float(fd)) / max(abs(float(fd)), 1e-6)
+            assert rel <= 1e-4, f"{name}: analytic {analytic}, central difference {float(fd)}"
+
+
+def _bad_fraction(soft, hard):
+    return float(np.mean(np.abs(np.asarray(soft) - np.asarray(hard)).max(-1) > 1 / 255))
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", TEAPOTS)
+def test_soft_converges_to_hard_on_the_teapot(name):
+    require_shared()
+    scene = diffgz.load_scene(SCENES / f"{name}.json")
+    hard = diffgz.render(scene)
+    frags = diffgz.rasterize(scene, "soft", sigma=0.01, gamma=1e-4)
+    soft = diffgz.shade(frags, scene)
+    assert _bad_fraction(soft, hard) <= 0.001
+    assert np.all(np.isfinite(np.asarray(soft)))
+
+
+@pytest.mark.slow
+def test_soft_error_decreases_monotonically_over_sigma():
+    require_shared()
+    scene = diffgz.load_scene(SCENES / "pot4.cam.p.json")
+    hard = np.asarray(diffgz.render(scene))
+    errors, fractions = [], []
+    for sigma in [2.0, 1.0, 0.5, 0.2, 0.1, 0.05, 0.02, 0.01]:
+        soft = np.asarray(diffgz.render(scene, "soft", sigma=sigma, gamma=1e-4))
+        errors.append(float(np.mean(np.abs(soft - hard))))
+        fractions.append(_bad_fraction(soft, hard))
+    assert all(a > b for a, b in zip(errors, errors[1:])), errors
+    assert all(a >= b for a, b in zip(fractions, fractions[1:])), fractions
+    assert errors[-1] < errors[0] / 50
+
+
+def _scenes():
+    scenes = [("default", default_scene(48, 48)), ("small", small_scene(jnp.float32))]
+    if (SCENES / "pot4.cam.p.json").is_file():
+        scenes += [(n, diffgz.load_scene(SCENES / f"{n}.json").replace(width=64, height=64))
+                   for n in ["pot4.cam.p", "pot4.g", "tri.cam.g"]]  # fmt: skip
+    return scenes
+
+
+@pytest.mark.parametrize("mode", ["hard", "soft"])
+def test_images_and_gradients_are_finite(mode):
+    for name, scene in _scenes():
+        image = diffgz.render(scene, mode)
+        assert np.all(np.isfinite(np.asarray(image))), name
+        grads = eqx.filter_grad(lambda s: jnp.sum(diffgz.render(s, mode, capacity=1 << 14) ** 2))(scene)
+        for leaf in jax.tree_util.tree_leaves(grads):
+            assert np.all(np.isfinite(np.asarray(leaf))), name
+
+
+def test_rasterize_once_reshade_many():
+    scene = default_scene(40, 40)
+    frags = diffgz.rasterize(scene, "soft", sigma=0.5, gamma=0.01)
+    assert frags.tri.shape == (40, 40, 4) and frags.weight.shape == (40, 40, 4)
+    np.testing.assert_allclose(np.asarray(frags.weight.sum(-1) + frags.background), 1, atol=1e-5)
+    np.testing.assert_allclose(np.asarray(diffgz.shade(frags, scene)),
+                               np.asarray(diffgz.render(scene, "soft", sigma=0.5, gamma=0.01)), atol=1e-6)  # fmt: skip
+    kds = jnp.array([[0.2, 0.3, 0.4], [0.8, 0.7, 0.6], [0.5, 0.5, 0.5]])
+    batch = jax.jit(jax.vmap(lambda kd: diffgz.shade(frags, eqx.tree_at(lambda s: s.material.kd, scene, kd))))(kds)
+    assert batch.shape == (3, 40, 40, 3)
+    assert not np.allclose(np.asarray(batch[0]), np.asarray(batch[1]))
+
+
+def test_vmap_over_cameras_and_lights():
+    scene = default_scene(32, 32)
+    positions = jnp.array([[13.2, -8.7, -14.8], [12.0, -9.5, -15.5]])
+    capacity = 4096
+
+    def at_camera(p):
+        return diffgz.render(eqx.tree_at(lambda s: s.camera.position, scene, p), "soft", capacity=capacity)
+
+    batch = jax.vmap(at_camera)(positions)
+    for i in range(2):
+        np.testing.assert_allclose(np.asarray(batch[i]), np.asarray(at_camera(positions[i])), atol=1e-5)
+    colors = jnp.stack([scene.lights.color, 0.5 * scene.lights.color])
+    lit = jax.vmap(lambda c: diffgz.render(eqx.tree_at(lambda s: s.lights.color, scene, c), capacity=capacity))(colors)
+    assert lit.shape == (2, 32, 32, 3) and float(lit[0].sum()) > float(lit[1].sum())
+
+
+def test_no_specular_term_is_left_out():
+    from diffgz.scene import material
+
+    m = material([0.1] * 3, [0.5] * 3, [0, 0, 0], 32.0)
+    assert m.ks is None
+    scene = default_scene(32, 32)
+    without = eqx.tree_at(lambda s: s.material, scene, m)
+    with_zero = eqx.tree_at(lambda s: s.material, scene, Material(m.ka, m.kd, jnp.zeros(3), m.spec))
+    np.testing.assert_allclose(np.asarray(diffgz.render(without)), np.asarray(diffgz.render(with_zero)), atol=1e-7)
+    frags = diffgz.rasterize(scene)
+    hlo = jax.jit(diffgz.shade).lower(frags, without).as_text()
+    assert "power" not in hlo and "pow" not in hlo.replace("power_", "")
+    assert "power" in jax.jit(diffgz.shade).lower(frags, with_zero).as_text()
+
+
+def test_soft_argument_errors():
+    scene = default_scene(16, 16)
+    with pytest.raises(diffgz.DiffgzError, match="sigma must be positive"):
+        diffgz.rasterize(scene, "soft", sigma=0.0)
+    with pytest.raises(diffgz.DiffgzError, match="K .candidates per pixel. must be a positive integer"):
+        diffgz.rasterize(scene, "soft", K=0)
+    with pytest.raises(diffgz.DiffgzError, match="unknown mode 'fuzzy'"):
+        diffgz.rasterize(scene, "fuzzy")
