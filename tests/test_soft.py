@@ -146,7 +146,7 @@ def test_images_and_gradients_are_finite(mode):
     for name, scene in _scenes():
         image = diffgz.render(scene, mode)
         assert np.all(np.isfinite(np.asarray(image))), name
-        grads = eqx.filter_grad(lambda s: jnp.sum(diffgz.render(s, mode, capacity=1 << 14) ** 2))(scene)
+        grads = eqx.filter_jit(eqx.filter_grad(lambda s: jnp.sum(diffgz.render(s, mode, capacity=1 << 14) ** 2)))(scene)
         for leaf in jax.tree_util.tree_leaves(grads):
             assert np.all(np.isfinite(np.asarray(leaf))), name
 
