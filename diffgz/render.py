@@ -19,6 +19,7 @@ from .interpolate import interpolate, per_triangle
 from .raster import DEFAULT_TILE, Fragments, count_pairs, default_capacity, rasterize_hard, rasterize_soft
 from .soft import CUTOFF
 from .scene import Scene
+from .safe import materialized
 from .shade import renormalize, shade_vertices
 from .transform import compose_stacks, normals_to_image, to_screen
 
@@ -163,7 +164,9 @@ def shade(fragments: Fragments, scene: Scene) -> jax.Array:
     elif scene.interp == "color":
         fragment_colors = interpolate(shade_vertices(N, *light), fragments)
     else:
-        fragment_colors = shade_vertices(renormalize(interpolate(N, fragments)), *light)
+        # Materialised: XLA would redo the gather and normalisation in every light and channel.
+        N_pixel = materialized(renormalize(interpolate(N, fragments)))
+        fragment_colors = shade_vertices(N_pixel, *light)
     return compose(fragment_colors, fragments, background_color(scene.background, scene.dtype))
 
 

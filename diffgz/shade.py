@@ -11,7 +11,7 @@ from __future__ import annotations
 import jax.numpy as jnp
 from jaxtyping import Array, Float
 
-from .safe import safe_normalize, safe_pow
+from .safe import materialized, safe_normalize, safe_pow
 
 EYE = (0.0, 0.0, -1.0)
 
@@ -36,24 +36,38 @@ def lighting(
     of the side the point is on, and 0 in N at exactly 0. The final clamp has zero gradient
     where it is active.
     """
-    NE = -N[..., 2:3]  # N.E with E = (0, 0, -1)
+    Nx, Ny, Nz = N[..., 0], N[..., 1], N[..., 2]
+    NE = -Nz  # N.E with E = (0, 0, -1)
     # One light at a time, summed in order as the course's loop does (L is static, at most
-    # 10); written out rather than as contractions, which fuse badly on the CPU.
-    spec_sum = jnp.zeros_like(N)
-    diffuse_sum = jnp.zeros_like(N)
+    # 10), and one colour channel at a time: written out rather than as contractions or
+    # broadcasts over a trailing axis of 3, which compile to slow reductions on the CPU
+    # (in the gradient, too).
+    diffuse, specular = [], []
     for l in range(light_dir.shape[0]):
-        L, Ie = light_dir[l], light_color[l]
-        NL = N[..., 0:1] * L[0] + N[..., 1:2] * L[1] + N[..., 2:3] * L[2]
+        L = light_dir[l]
+        NL = Nx * L[0] + Ny * L[1] + Nz * L[2]
         contributes = ((NL > 0) & (NE > 0)) | ((NL < 0) & (NE < 0))
-        # R.E = -R_z = L_z - 2 (N.L) N_z, independent of the flip.
-        RE = jnp.clip(L[2] - 2 * NL * N[..., 2:3], 0, 1)
+        diffuse.append(jnp.where(contributes, jnp.abs(NL), 0))
         if Ks is not None:  # static: a scene without a specular term evaluates no power
-            spec_sum = spec_sum + jnp.where(contributes, safe_pow(RE, spec), 0) * Ie
-        diffuse_sum = diffuse_sum + jnp.where(contributes, jnp.abs(NL), 0) * Ie
-    C = Kd * diffuse_sum
-    if Ks is not None:
-        C = Ks * spec_sum + C
-    return jnp.clip(C + Ka * ambient, 0, 1)
+            # R.E = -R_z = L_z - 2 (N.L) N_z, independent of the flip.
+            RE = jnp.clip(L[2] - 2 * NL * Nz, 0, 1)
+            specular.append(jnp.where(contributes, safe_pow(RE, spec), 0))
+    if diffuse:
+        # Per-light terms once into memory: the three channels below would each redo them.
+        terms = materialized(jnp.stack(diffuse + specular, axis=-1))
+        n = len(diffuse)
+        diffuse = [terms[..., l] for l in range(n)]
+        specular = [terms[..., n + l] for l in range(len(specular))]
+    channels = []
+    for c in range(3):
+        C = jnp.zeros_like(Nx)
+        if Ks is not None:
+            spec_sum = sum(specular[l] * light_color[l, c] for l in range(len(specular)))
+            C = Ks[c] * spec_sum
+        diffuse_sum = sum(diffuse[l] * light_color[l, c] for l in range(len(diffuse)))
+        C = C + Kd[c] * diffuse_sum
+        channels.append(jnp.clip(C + Ka[c] * ambient[c], 0, 1))
+    return jnp.stack(channels, axis=-1)
 
 
 def shade_vertices(normals_image, material, lights, ambient):
