@@ -4,14 +4,14 @@ Pipeline: scene -> transform -> rasterize -> interpolate -> shade -> compose -> 
 """
 
 from .errors import DiffgzError, GzError, InputFileError, SceneError
-from .raster import Fragments
+from .raster import Fragments, compact
 from .render import display, rasterize, render, shade
 from .scene import Camera, Lights, Material, Mesh, Scene, load_scene, scene_from_dict
 
 __version__ = "0.1.0"
 
 __all__ = [
-    "Camera", "DiffgzError", "Fragments", "GzError", "InputFileError", "Lights", "Material",
+    "Camera", "DiffgzError", "Fragments", "compact", "GzError", "InputFileError", "Lights", "Material",
     "Mesh", "Scene", "SceneError", "display", "load_scene", "rasterize", "render",
     "scene_from_dict", "shade",
 ]  # fmt: skip

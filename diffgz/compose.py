@@ -15,8 +15,17 @@ from .raster import Fragments
 
 
 def compose(
-    colors: Float[Array, "h w k 3"], fragments: Fragments, background: Float[Array, "3"]
+    colors: Float[Array, "... k 3"], fragments: Fragments, background: Float[Array, "3"]
 ) -> Float[Array, "h w 3"]:
-    """Blend K fragment colours per pixel with the background by the fragments' weights."""
-    weighted = jnp.sum(fragments.weight[..., None] * colors, axis=2)
-    return weighted + fragments.background[..., None] * background
+    """Blend K fragment colours per pixel with the background by the fragments' weights.
+
+    Dense fragments (H, W, K) give the image directly; compact ones (F, K) are scattered
+    into an image of the background.
+    """
+    weighted = jnp.sum(fragments.weight[..., None] * colors, axis=-2)
+    pixels = weighted + fragments.background[..., None] * background
+    if fragments.pixel is None:
+        return pixels
+    H, W = fragments.image_shape
+    image = jnp.broadcast_to(background, (H * W, 3)).astype(pixels.dtype)
+    return image.at[fragments.pixel].set(pixels, mode="drop").reshape(H, W, 3)

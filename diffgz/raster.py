@@ -48,6 +48,49 @@ class Fragments(eqx.Module):
     background: Float[Array, "h w"]
     overflow: Int[Array, ""]
     truncated: Int[Array, ""]
+    pixel: Int[Array, "f"] | None = None
+    image_shape: tuple | None = eqx.field(static=True, default=None)
+
+
+def compact(fragments: Fragments, size: int | None = None) -> Fragments:
+    """The same fragments, listed for the pixels that have any (rows (F, K, ...)).
+
+    Shading costs what is on screen, not what the image holds: the teapot covers a quarter
+    of its 256 x 256 image. ``pixel`` (F,) gives each row's flat pixel index (H * W for
+    padding rows, which weigh 0); ``shade`` scatters the rows into an image of
+    ``image_shape`` whose other pixels are the background. size: the static number of rows;
+    None counts them (concrete fragments only) and rounds up to a power of two. Raises if
+    more pixels have fragments than ``size``. Compact a fixed raster once, then re-shade.
+    """
+    if fragments.pixel is not None:
+        return fragments
+    H, W = fragments.background.shape
+    used = (jnp.any(fragments.weight > 0, axis=-1) | (fragments.background < 1)).reshape(-1)
+    if size is None:
+        if isinstance(used, jax.core.Tracer):
+            raise ValueError("compact() under jit needs a static size=")
+        size = default_capacity(int(jnp.sum(used)))
+    n_pix = H * W
+    (rows,) = jnp.nonzero(used, size=size, fill_value=n_pix)
+    pad = rows == n_pix
+    safe_rows = jnp.minimum(rows, n_pix - 1)
+
+    def take(a, fill):
+        flat = a.reshape(n_pix, *a.shape[2:])[safe_rows]
+        return jnp.where(pad.reshape(-1, *([1] * (flat.ndim - 1))), fill, flat)
+
+    out = Fragments(
+        tri=take(fragments.tri, jnp.max(fragments.tri)),
+        weight=take(fragments.weight, 0),
+        bary=take(fragments.bary, 0),
+        depth=take(fragments.depth, 1),
+        background=take(fragments.background, 1),
+        overflow=fragments.overflow,
+        truncated=fragments.truncated,
+        pixel=rows.astype(jnp.int32),
+        image_shape=(H, W),
+    )
+    return eqx.error_if(out, jnp.sum(used) > size, f"diffgz: more pixels with fragments than compact(size={size})")
 
 
 class _Setup(eqx.Module):
