@@ -1,0 +1,135 @@
+"""Soft-mode cost against the hard render, and the soft image's error against its run time.
+
+    python bench/render_soft.py            # 256 and 512, float32
+    python bench/render_soft.py --quick    # 256 only, fewer repeats
+
+Every row is measured in this one run (median of the warm calls, compile excluded), on the
+teapot (pot4.cam.p, Phong) from ../shared, or the built-in torus where it is absent.
+"peak MB" is XLA's memory analysis of the compiled program: arguments + outputs + temporary
+buffers (the CPU has no allocator statistics).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+import equinox as eqx  # noqa: E402
+import jax  # noqa: E402
+import jax.numpy as jnp  # noqa: E402
+import numpy as np  # noqa: E402
+
+import diffgz  # noqa: E402
+from _common import machine, teapot_scene, timed  # noqa: E402
+from diffgz.render import resolve_capacity  # noqa: E402
+from diffgz.scene import material  # noqa: E402
+from diffgz.soft import CUTOFF  # noqa: E402
+
+SIGMA, GAMMA, K = 0.5, 0.01, 4
+
+
+def peak_mb(fn, *args):
+    dynamic, static = eqx.partition(args, eqx.is_array)
+    compiled = jax.jit(lambda d: fn(*eqx.combine(d, static))).lower(dynamic).compile()
+    m = compiled.memory_analysis()
+    if m is None:
+        return float("nan")
+    total = m.argument_size_in_bytes + m.output_size_in_bytes + m.temp_size_in_bytes
+    return total / 2**20
+
+
+def shading_leaves(s):
+    return (s.material, s.lights.color, s.ambient)
+
+
+def with_shading(s, p):
+    return eqx.tree_at(lambda q: (q.material, q.lights.color, q.ambient), s, p)
+
+
+def cost_table(size, repeats):
+    scene, name = teapot_scene("normals", size)
+    no_spec = eqx.tree_at(lambda s: s.material, scene, material(scene.material.ka, scene.material.kd, [0, 0, 0], 32.0))
+    hard_cap = resolve_capacity(scene)
+    soft_cap = resolve_capacity(scene, grow=SIGMA * CUTOFF)
+    soft = dict(sigma=SIGMA, gamma=GAMMA, K=K, capacity=soft_cap)
+
+    def hard_render(s):
+        return diffgz.render(s, capacity=hard_cap)
+
+    def soft_render(s):
+        return diffgz.render(s, "soft", **soft)
+
+    def soft_grad_shading(s):
+        return eqx.filter_grad(lambda p: jnp.sum(soft_render(with_shading(s, p)) ** 2))(shading_leaves(s))
+
+    def soft_grad_vertices(s):
+        return jax.grad(lambda v: jnp.sum(soft_render(eqx.tree_at(lambda q: q.mesh.positions, s, v)) ** 2))(s.mesh.positions)
+
+    def reshade(f, s):
+        return diffgz.shade(f, s)
+
+    def reshade_grad(f, s):
+        return eqx.filter_grad(lambda p: jnp.sum(diffgz.shade(f, with_shading(s, p)) ** 2))(shading_leaves(s))
+
+    hard_frags = diffgz.compact(diffgz.rasterize(scene, capacity=hard_cap))
+    soft_frags = diffgz.compact(diffgz.rasterize(scene, "soft", **soft))
+    rows = [
+        ("hard render", hard_render, (scene,)),
+        ("hard render, no Ks", hard_render, (no_spec,)),
+        ("soft render", soft_render, (scene,)),
+        ("soft render, no Ks", soft_render, (no_spec,)),
+        ("soft render + grad(material, lights)", soft_grad_shading, (scene,)),
+        ("soft render + grad(vertices)", soft_grad_vertices, (scene,)),
+        ("re-shade fixed hard raster", reshade, (hard_frags, scene)),
+        ("re-shade fixed hard raster + grad", reshade_grad, (hard_frags, scene)),
+        ("re-shade fixed soft raster", reshade, (soft_frags, scene)),
+        ("re-shade fixed soft raster + grad", reshade_grad, (soft_frags, scene)),
+    ]
+    results = []
+    for label, fn, args in rows:
+        compile_s, warm_s = timed(eqx.filter_jit(fn), *args, repeats=repeats)
+        results.append((label, compile_s, warm_s * 1e3, peak_mb(fn, *args)))
+    return name, results
+
+
+def error_table(repeats):
+    """Soft-versus-hard error and time over sigma (K = 4) and over K (sigma = 0.5)."""
+    scene, _ = teapot_scene("normals", 256)
+    hard = np.asarray(diffgz.render(scene))
+    rows = []
+    for sigma, k in [(s, K) for s in (2.0, 1.0, 0.5, 0.2, 0.1, 0.03, 0.01)] + [(SIGMA, k) for k in (1, 2, 8)]:
+        cap = resolve_capacity(scene, grow=sigma * CUTOFF)
+        fn = eqx.filter_jit(lambda s, sg=sigma, kk=k, c=cap: diffgz.render(s, "soft", sigma=sg, gamma=1e-4, K=kk, capacity=c))
+        _, warm = timed(fn, scene, repeats=repeats)
+        err = np.abs(np.asarray(fn(scene)) - hard)
+        truncated = int(diffgz.rasterize(scene, "soft", sigma=sigma, gamma=1e-4, K=k).truncated)
+        rows.append((sigma, k, warm * 1e3, float(err.mean()), float(np.mean(err.max(-1) > 1 / 255)) * 100, truncated))
+    return rows
+
+
+def main():
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--quick", action="store_true", help="256 only, 5 repeats")
+    args = parser.parse_args()
+    repeats = 5 if args.quick else 20
+    print(f"diffgz soft render, float32, {machine()}; soft: sigma {SIGMA} px, gamma {GAMMA}, K {K}")
+    for size in (256,) if args.quick else (256, 512):
+        name, results = cost_table(size, repeats)
+        hard_ms = results[0][2]
+        print(f"\n{name} at {size}x{size}")
+        header = f"{'':<40} {'compile s':>9} {'warm ms':>9} {'x hard':>7} {'peak MB':>8}"
+        print(header + "\n" + "-" * len(header))
+        for label, c, w, mb in results:
+            print(f"{label:<40} {c:>9.2f} {w:>9.2f} {w / hard_ms:>7.2f} {mb:>8.1f}")
+    print("\nsoft versus hard at 256x256 (gamma 1e-4): image error against run time")
+    header = f"{'sigma px':>8} {'K':>3} {'render ms':>10} {'mean |err|':>11} {'% px > 1/255':>13} {'px over K':>10}"
+    print(header + "\n" + "-" * len(header))
+    for sigma, k, ms, mean, frac, trunc in error_table(repeats):
+        print(f"{sigma:>8} {k:>3} {ms:>10.2f} {mean:>11.5f} {frac:>13.3f} {trunc:>10}")
+
+
+if __name__ == "__main__":
+    main()
