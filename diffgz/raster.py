@@ -279,24 +279,26 @@ def rasterize_hard(
     )
 
 
-def rasterize_soft(
-    screen: Float[Array, "t 3 3"],
-    in_front,
-    width: int,
-    height: int,
-    *,
-    sigma,
-    gamma,
-    K: int,
-    capacity: int,
-    tile: int = DEFAULT_TILE,
-) -> Fragments:
-    """Soft-coverage rasterization (``soft`` module docstring): K fragments per pixel.
+class SoftSelection(eqx.Module):
+    """Which K triangles each pixel keeps in soft mode (not differentiable: it only chooses).
+
+    chosen: (H, W, K) triangle ids, best first, T for an empty slot; valid_tri: (T,) drawn at
+    all; overflow, truncated: as in Fragments.
+    """
+
+    chosen: Int[Array, "h w k"]
+    valid_tri: Array
+    overflow: Int[Array, ""]
+    truncated: Int[Array, ""]
+
+
+def select_soft(screen, in_front, width: int, height: int, *, sigma, K: int, capacity: int,
+                tile: int = DEFAULT_TILE) -> SoftSelection:  # fmt: skip
+    """Soft-mode binning and candidate choice (``soft`` module docstring).
 
     Triangles are binned with their bounding boxes grown by sigma * CUTOFF pixels, where
-    coverage ends. For each (triangle, tile) pair every pixel's logit is
-    computed (not differentiated: it only chooses), the K largest per pixel are kept, and
-    those K are evaluated again, differentiably, into weights, barycentrics and depth.
+    coverage ends; for each (triangle, tile) pair every pixel's ``selection_key`` is
+    computed and the K largest per pixel are kept.
     """
     T = screen.shape[0]
     dtype = screen.dtype
@@ -310,7 +312,7 @@ def rasterize_soft(
         s.x[tri][:, None, :], s.y[tri][:, None, :], s.z[tri][:, None, :],
         px.astype(dtype), py.astype(dtype),
     )  # fmt: skip
-    near, far = soft.depth_range(screen, s.valid)
+    near, far = soft.depth_range(fixed, s.valid)
     key = soft.selection_key(d, soft.inverse_depth(z, near, far), sigma)
     keep = live[:, None] & ok & (d > -reach) & (px < width) & (py < height) & (z >= 0) & (z < 1)
     n_pix = width * height
@@ -320,20 +322,31 @@ def rasterize_soft(
     chosen = select_top(pix, key, tri_px, n_pix, T, K).reshape(height, width, K)
     candidates = jnp.zeros((n_pix,), jnp.int32).at[pix.ravel()].add(1, mode="drop")
     truncated = jnp.sum(candidates > K).astype(jnp.int32)
-    return soft_fragments(screen, s.valid, chosen, sigma, gamma, near, far, overflow, truncated)
+    return SoftSelection(chosen, s.valid, overflow, truncated)
 
 
-def soft_fragments(screen, valid_tri, tri, sigma, gamma, near, far, overflow, truncated) -> Fragments:
-    """Differentiable soft fragments of chosen triangles ``tri`` (H, W, K) at each pixel."""
+def soft_fragments(screen, selection: SoftSelection, sigma, gamma, rows=None) -> Fragments:
+    """Differentiable soft fragments of the chosen triangles.
+
+    rows: None for dense fragments (H, W, K); or (F,) flat pixel indices (H * W for padding)
+    for compact ones, evaluated at those pixels only.
+    """
     T = screen.shape[0]
-    height, width, _ = tri.shape
-    V = screen[jnp.minimum(tri, T - 1)]  # (H, W, K, 3, 3)
-    py, px = jnp.meshgrid(
-        jnp.arange(height, dtype=screen.dtype), jnp.arange(width, dtype=screen.dtype), indexing="ij"
-    )
-    d, bary, z, ok = soft.soft_terms(V[..., 0], V[..., 1], V[..., 2], px[..., None], py[..., None])
+    height, width, K = selection.chosen.shape
+    if rows is None:
+        tri = selection.chosen
+        py, px = jnp.meshgrid(jnp.arange(height), jnp.arange(width), indexing="ij")
+    else:
+        n_pix = height * width
+        flat = selection.chosen.reshape(n_pix, K)[jnp.minimum(rows, n_pix - 1)]
+        tri = jnp.where((rows < n_pix)[:, None], flat, T)
+        py, px = rows // width, rows % width
+    V = screen[jnp.minimum(tri, T - 1)]  # (..., K, 3, 3)
+    px, py = px.astype(screen.dtype)[..., None], py.astype(screen.dtype)[..., None]
+    d, bary, z, ok = soft.soft_terms(V[..., 0], V[..., 1], V[..., 2], px, py)
     reach = jax.lax.stop_gradient(soft.CUTOFF * sigma)
-    valid = (tri < T) & valid_tri[jnp.minimum(tri, T - 1)] & ok & (d > -reach)
+    valid = (tri < T) & selection.valid_tri[jnp.minimum(tri, T - 1)] & ok & (d > -reach)
+    near, far = soft.depth_range(screen, selection.valid_tri)
     weight, background = soft.aggregate(d, soft.inverse_depth(z, near, far), valid, sigma, gamma)
     return Fragments(
         tri=jnp.where(valid, tri, T),
@@ -341,9 +354,19 @@ def soft_fragments(screen, valid_tri, tri, sigma, gamma, near, far, overflow, tr
         bary=jnp.where(valid[..., None], bary, 0),
         depth=jnp.where(valid, z, 1),
         background=background,
-        overflow=overflow,
-        truncated=truncated,
+        overflow=selection.overflow,
+        truncated=selection.truncated,
+        pixel=None if rows is None else rows.astype(jnp.int32),
+        image_shape=None if rows is None else (height, width),
     )
+
+
+def rasterize_soft(screen, in_front, width: int, height: int, *, sigma, gamma, K: int,
+                   capacity: int, tile: int = DEFAULT_TILE) -> Fragments:  # fmt: skip
+    """Soft-coverage rasterization: K dense fragments per pixel (``select_soft``, then
+    ``soft_fragments`` evaluates the chosen K differentiably)."""
+    selection = select_soft(screen, in_front, width, height, sigma=sigma, K=K, capacity=capacity, tile=tile)
+    return soft_fragments(screen, selection, sigma, gamma)
 
 
 def barycentrics(screen, tri, width: int, height: int):

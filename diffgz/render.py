@@ -16,7 +16,17 @@ from .compose import compose
 from .display import background_color, ctoi
 from .errors import DiffgzError
 from .interpolate import interpolate, per_triangle
-from .raster import DEFAULT_TILE, Fragments, count_pairs, default_capacity, rasterize_hard, rasterize_soft
+from .raster import (
+    DEFAULT_TILE,
+    Fragments,
+    compact,
+    count_pairs,
+    default_capacity,
+    rasterize_hard,
+    rasterize_soft,
+    select_soft,
+    soft_fragments,
+)
 from .soft import CUTOFF
 from .scene import Scene
 from .safe import materialized
@@ -105,6 +115,24 @@ def _rasterize(scene: Scene, mode, tile, capacity, check, sigma, gamma, K) -> Fr
     return _check_overflow(fragments, capacity) if check else fragments
 
 
+@eqx.filter_jit
+def _select_soft(scene: Scene, tile, capacity, sigma, K):
+    screen, in_front = screen_space(scene)
+    selection = select_soft(screen, in_front, scene.width, scene.height, sigma=sigma, K=K,
+                            capacity=capacity, tile=tile)  # fmt: skip
+    used = jnp.any(selection.chosen < screen.shape[0], axis=-1)
+    return selection, jnp.sum(used)
+
+
+@eqx.filter_jit
+def _soft_rows(scene: Scene, selection, rows: int, capacity, check, sigma, gamma) -> Fragments:
+    screen, _ = screen_space(scene)
+    used = jnp.any(selection.chosen < screen.shape[0], axis=-1).reshape(-1)
+    (pixels,) = jnp.nonzero(used, size=rows, fill_value=used.size)
+    fragments = soft_fragments(screen, selection, sigma, gamma, rows=pixels)
+    return _check_overflow(fragments, capacity) if check else fragments
+
+
 def rasterize(
     scene: Scene,
     mode: str = "hard",
@@ -115,15 +143,19 @@ def rasterize(
     tile: int = DEFAULT_TILE,
     capacity: int | None = None,
     check: bool = True,
+    compact_pixels: bool | None = None,
 ) -> Fragments:
     """Fragments of the scene's triangles (see ``raster.Fragments``).
 
     mode: "hard" (the course's rasterizer, K = 1) or "soft" (``soft`` module: coverage
     a smoothstep of d / sigma over [-sigma, sigma], sigma in pixels; soft depth order with
-    temperature gamma, a fraction of the scene's depth range; K candidates per pixel). sigma and gamma may be traced.
-    tile: tile size in pixels for binning. capacity: static size of the (triangle, tile)
-    pair list (see ``resolve_capacity``). check: raise when pairs overflowed the capacity;
-    with False, ``Fragments.overflow`` counts them and the image is incomplete.
+    temperature gamma, a fraction of the scene's depth range; K candidates per pixel).
+    sigma and gamma may be traced. tile: tile size in pixels for binning. capacity: static
+    size of the (triangle, tile) pair list (see ``resolve_capacity``). check: raise when
+    pairs overflowed the capacity; with False, ``Fragments.overflow`` counts them and the
+    image is incomplete. compact_pixels: list fragments only for the pixels that have any
+    (``raster.compact``), so that shading costs what is on screen; default: when called
+    outside jit (the pixels are counted first), dense (H, W, K) fragments under jit.
     """
     if mode not in MODES:
         raise DiffgzError(f"unknown mode {mode!r}: expected one of {', '.join(MODES)}")
@@ -140,7 +172,16 @@ def rasterize(
         sigma = jnp.asarray(sigma, scene.dtype)  # traced, so a sweep compiles once
         gamma = jnp.asarray(gamma, scene.dtype)
     capacity = resolve_capacity(scene, tile, capacity, grow)
-    return _rasterize(scene, mode, tile, capacity, check, sigma, gamma, K)
+    eager = not _is_traced((scene, sigma, gamma))
+    if compact_pixels is None:
+        compact_pixels = eager
+    if compact_pixels and not eager:
+        raise DiffgzError("compact_pixels=True needs concrete inputs (the pixels are counted)")
+    if compact_pixels and mode == "soft":
+        selection, n_used = _select_soft(scene, tile, capacity, sigma, K)
+        return _soft_rows(scene, selection, default_capacity(int(n_used)), capacity, check, sigma, gamma)
+    fragments = _rasterize(scene, mode, tile, capacity, check, sigma, gamma, K)
+    return compact(fragments) if compact_pixels else fragments
 
 
 @eqx.filter_jit

@@ -63,7 +63,7 @@ def _square():
 def test_flat_mode_uses_first_vertex_normal():
     positions, normals = _square()
     scene = triangle_scene(positions, normals, interp="flat", width=24, height=24)
-    frags = diffgz.rasterize(scene)
+    frags = diffgz.rasterize(scene, compact_pixels=False)
     image = np.asarray(diffgz.shade(frags, scene))
     N0 = image_normals(scene)[:, 0, :]
     m = scene.material
@@ -83,7 +83,7 @@ def test_flat_mode_without_lights_uses_rgb_color():
     scene = triangle_scene(positions, normals, interp="flat", lights=False, width=24, height=24)
     colors = jnp.asarray([[0.9, 0.1, 0.2], [0.3, 0.8, 0.4]])
     scene = eqx.tree_at(lambda s: s.mesh.colors, scene, colors, is_leaf=lambda x: x is None)
-    frags = diffgz.rasterize(scene)
+    frags = diffgz.rasterize(scene, compact_pixels=False)
     image = np.asarray(diffgz.shade(frags, scene))
     tri = np.asarray(frags.tri[..., 0])
     np.testing.assert_array_equal(image[tri == 1][0], np.asarray(colors[1]))
@@ -93,7 +93,7 @@ def test_gouraud_interpolates_vertex_colours_and_phong_renormalises():
     positions, normals = _square()
     gouraud = triangle_scene(positions, normals, interp="color", width=24, height=24)
     phong = triangle_scene(positions, normals, interp="normals", width=24, height=24)
-    frags = diffgz.rasterize(gouraud)
+    frags = diffgz.rasterize(gouraud, compact_pixels=False)
     img_g = np.asarray(diffgz.shade(frags, gouraud))
     img_p = np.asarray(diffgz.shade(frags, phong))
     N = image_normals(gouraud)
@@ -114,7 +114,7 @@ def test_gouraud_interpolates_vertex_colours_and_phong_renormalises():
 def test_background_is_exact_in_the_display():
     scene = default_scene(32, 32)
     d = np.asarray(diffgz.display(diffgz.render(scene)))
-    frags = diffgz.rasterize(scene)
+    frags = diffgz.rasterize(scene, compact_pixels=False)
     empty = np.asarray(frags.background) == 1
     assert empty.sum() > 0
     np.testing.assert_array_equal(d[empty], np.broadcast_to(scene.background, d[empty].shape))
@@ -127,9 +127,13 @@ def test_jit_vmap_grad_through_render_rasterize_shade():
     capacity = resolve_capacity(scene)
     eager = diffgz.render(scene)
     jitted = jax.jit(lambda s: diffgz.render(s, capacity=capacity))(scene)
-    np.testing.assert_array_equal(np.asarray(jitted), np.asarray(eager))
+    # Eager shading runs on compact fragments, jitted on dense ones: two compiled programs,
+    # equal to float32 rounding.
+    np.testing.assert_allclose(np.asarray(jitted), np.asarray(eager), atol=1e-5)
+    dense_eager = diffgz.shade(diffgz.rasterize(scene, compact_pixels=False), scene)
+    np.testing.assert_array_equal(np.asarray(jitted), np.asarray(dense_eager))
     # jit with no capacity: the static bound is used.
-    np.testing.assert_array_equal(np.asarray(jax.jit(diffgz.render)(scene)), np.asarray(eager))
+    np.testing.assert_array_equal(np.asarray(jax.jit(diffgz.render)(scene)), np.asarray(jitted))
     frags = jax.jit(lambda s: diffgz.rasterize(s, capacity=capacity))(scene)
 
     def with_kd(kd):

@@ -153,7 +153,7 @@ def test_images_and_gradients_are_finite(mode):
 
 def test_rasterize_once_reshade_many():
     scene = default_scene(40, 40)
-    frags = diffgz.rasterize(scene, "soft", sigma=0.5, gamma=0.01)
+    frags = diffgz.rasterize(scene, "soft", sigma=0.5, gamma=0.01, compact_pixels=False)
     assert frags.tri.shape == (40, 40, 4) and frags.weight.shape == (40, 40, 4)
     np.testing.assert_allclose(np.asarray(frags.weight.sum(-1) + frags.background), 1, atol=1e-5)
     np.testing.assert_allclose(np.asarray(diffgz.shade(frags, scene)),
@@ -162,6 +162,22 @@ def test_rasterize_once_reshade_many():
     batch = jax.jit(jax.vmap(lambda kd: diffgz.shade(frags, eqx.tree_at(lambda s: s.material.kd, scene, kd))))(kds)
     assert batch.shape == (3, 40, 40, 3)
     assert not np.allclose(np.asarray(batch[0]), np.asarray(batch[1]))
+
+
+@pytest.mark.parametrize("mode", ["hard", "soft"])
+def test_compact_fragments_shade_as_dense(mode):
+    # equal to float32 rounding: compact and dense rows compile to differently vectorised pow
+    scene = default_scene(48, 48)
+    dense = diffgz.rasterize(scene, mode, compact_pixels=False)
+    listed = diffgz.rasterize(scene, mode)  # eager: compact
+    assert listed.pixel is not None and listed.tri.shape[0] < 48 * 48
+    used = int(np.sum(np.asarray(dense.background) < 1))
+    assert used <= listed.tri.shape[0] < 2 * max(used, 256)
+    np.testing.assert_allclose(np.asarray(diffgz.shade(listed, scene)), np.asarray(diffgz.shade(dense, scene)), atol=1e-5)
+    again = diffgz.compact(dense)
+    np.testing.assert_allclose(np.asarray(diffgz.shade(again, scene)), np.asarray(diffgz.shade(dense, scene)), atol=1e-5)
+    with pytest.raises(Exception, match="compact.size=8"):
+        jax.block_until_ready(diffgz.compact(dense, size=8))
 
 
 def test_vmap_over_cameras_and_lights():
