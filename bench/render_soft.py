@@ -5,8 +5,10 @@
 
 Every row is measured in this one run (median of the warm calls, compile excluded), on the
 teapot (pot4.cam.p, Phong) from ../shared, or the built-in torus where it is absent.
-"peak MB" is XLA's memory analysis of the compiled program: arguments + outputs + temporary
-buffers (the CPU has no allocator statistics).
+"render()" rows time the eager entry point, which counts pairs and covered pixels first and
+shades compact fragments; "jit" rows time one compiled program. "peak MB" is XLA's memory
+analysis of the compiled program: arguments + outputs + temporary buffers (the CPU has no
+allocator statistics); "nan" where a row is several programs.
 """
 
 from __future__ import annotations
@@ -24,7 +26,8 @@ import numpy as np  # noqa: E402
 
 import diffgz  # noqa: E402
 from _common import machine, teapot_scene, timed  # noqa: E402
-from diffgz.render import resolve_capacity  # noqa: E402
+from diffgz.raster import default_capacity  # noqa: E402
+from diffgz.render import _select_soft, _soft_rows, resolve_capacity  # noqa: E402
 from diffgz.scene import material  # noqa: E402
 from diffgz.soft import CUTOFF  # noqa: E402
 
@@ -62,11 +65,28 @@ def cost_table(size, repeats):
     def soft_render(s):
         return diffgz.render(s, "soft", **soft)
 
+    # Gradients: the raster's choice of fragments (ids) has no gradient, so it is made
+    # eagerly, and the differentiable rest (fragment weights from the geometry, shading)
+    # runs compiled: the gradient of the whole render.
+    shade_grad = eqx.filter_jit(
+        lambda f, s: eqx.filter_grad(lambda p: jnp.sum(diffgz.shade(f, with_shading(s, p)) ** 2))(shading_leaves(s))
+    )
+
     def soft_grad_shading(s):
-        return eqx.filter_grad(lambda p: jnp.sum(soft_render(with_shading(s, p)) ** 2))(shading_leaves(s))
+        return shade_grad(diffgz.rasterize(s, "soft", **soft), s)
+
+    @eqx.filter_jit
+    def rows_grad(s, selection, n_rows):
+        def loss(v):
+            moved = eqx.tree_at(lambda q: q.mesh.positions, s, v)
+            f = _soft_rows(moved, selection, n_rows, soft_cap, True, sigma, gamma)
+            return jnp.sum(diffgz.shade(f, moved) ** 2)
+
+        return jax.grad(loss)(s.mesh.positions)
 
     def soft_grad_vertices(s):
-        return jax.grad(lambda v: jnp.sum(soft_render(eqx.tree_at(lambda q: q.mesh.positions, s, v)) ** 2))(s.mesh.positions)
+        selection, n_used = _select_soft(s, 4, soft_cap, sigma, K)
+        return rows_grad(s, selection, default_capacity(int(n_used)))
 
     def reshade(f, s):
         return diffgz.shade(f, s)
@@ -74,24 +94,32 @@ def cost_table(size, repeats):
     def reshade_grad(f, s):
         return eqx.filter_grad(lambda p: jnp.sum(diffgz.shade(f, with_shading(s, p)) ** 2))(shading_leaves(s))
 
-    hard_frags = diffgz.compact(diffgz.rasterize(scene, capacity=hard_cap))
-    soft_frags = diffgz.compact(diffgz.rasterize(scene, "soft", **soft))
+    sigma, gamma = jnp.float32(SIGMA), jnp.float32(GAMMA)
+    hard_frags = diffgz.rasterize(scene, capacity=hard_cap)
+    soft_frags = diffgz.rasterize(scene, "soft", **soft)
+    eager, jitted = True, False
     rows = [
-        ("hard render", hard_render, (scene,)),
-        ("hard render, no Ks", hard_render, (no_spec,)),
-        ("soft render", soft_render, (scene,)),
-        ("soft render, no Ks", soft_render, (no_spec,)),
-        ("soft render + grad(material, lights)", soft_grad_shading, (scene,)),
-        ("soft render + grad(vertices)", soft_grad_vertices, (scene,)),
-        ("re-shade fixed hard raster", reshade, (hard_frags, scene)),
-        ("re-shade fixed hard raster + grad", reshade_grad, (hard_frags, scene)),
-        ("re-shade fixed soft raster", reshade, (soft_frags, scene)),
-        ("re-shade fixed soft raster + grad", reshade_grad, (soft_frags, scene)),
+        ("hard render()", hard_render, (scene,), eager),
+        ("hard render(), no Ks", hard_render, (no_spec,), eager),
+        ("soft render()", soft_render, (scene,), eager),
+        ("soft render(), no Ks", soft_render, (no_spec,), eager),
+        ("soft render + grad(material, lights)", soft_grad_shading, (scene,), eager),
+        ("soft render + grad(vertices)", soft_grad_vertices, (scene,), eager),
+        ("jit soft render (dense fragments)", soft_render, (scene,), jitted),
+        ("re-shade fixed hard raster", reshade, (hard_frags, scene), jitted),
+        ("re-shade fixed hard raster + grad", reshade_grad, (hard_frags, scene), jitted),
+        ("re-shade fixed soft raster", reshade, (soft_frags, scene), jitted),
+        ("re-shade fixed soft raster + grad", reshade_grad, (soft_frags, scene), jitted),
     ]
     results = []
-    for label, fn, args in rows:
-        compile_s, warm_s = timed(eqx.filter_jit(fn), *args, repeats=repeats)
-        results.append((label, compile_s, warm_s * 1e3, peak_mb(fn, *args)))
+    for label, fn, args, is_eager in rows:
+        compile_s, warm_s = timed(fn if is_eager else eqx.filter_jit(fn), *args, repeats=repeats)
+        mb = float("nan") if is_eager else peak_mb(fn, *args)
+        results.append((label, compile_s, warm_s * 1e3, mb))
+    # Peak memory of the compiled differentiable part of render + vertex gradient.
+    selection, n_used = _select_soft(scene, 4, soft_cap, sigma, K)
+    mb = peak_mb(lambda s, sel: rows_grad(s, sel, default_capacity(int(n_used))), scene, selection)
+    results[5] = results[5][:3] + (mb,)
     return name, results
 
 

@@ -64,12 +64,27 @@ def compact(fragments: Fragments, size: int | None = None) -> Fragments:
     """
     if fragments.pixel is not None:
         return fragments
-    H, W = fragments.background.shape
-    used = (jnp.any(fragments.weight > 0, axis=-1) | (fragments.background < 1)).reshape(-1)
     if size is None:
+        used = _used_pixels(fragments)
         if isinstance(used, jax.core.Tracer):
             raise ValueError("compact() under jit needs a static size=")
-        size = default_capacity(int(jnp.sum(used)))
+        size = default_capacity(int(_count_used(fragments)))
+    return _compact(fragments, size)
+
+
+def _used_pixels(fragments: Fragments):
+    return (jnp.any(fragments.weight > 0, axis=-1) | (fragments.background < 1)).reshape(-1)
+
+
+@eqx.filter_jit
+def _count_used(fragments: Fragments):
+    return jnp.sum(_used_pixels(fragments))
+
+
+@eqx.filter_jit
+def _compact(fragments: Fragments, size: int) -> Fragments:
+    H, W = fragments.background.shape
+    used = _used_pixels(fragments)
     n_pix = H * W
     (rows,) = jnp.nonzero(used, size=size, fill_value=n_pix)
     pad = rows == n_pix
@@ -137,10 +152,13 @@ def count_pairs(screen, in_front, width: int, height: int, tile: int = DEFAULT_T
     return jnp.sum(_setup(screen, in_front, width, height, tile, grow).n_tiles)
 
 
-def default_capacity(n_pairs: int) -> int:
-    """Capacity for a pair count: the next power of two (at least 256), so that scenes
-    of similar size share one compiled program."""
-    return max(256, 1 << max(0, math.ceil(math.log2(max(1, int(n_pairs))))))
+def default_capacity(n: int) -> int:
+    """A static size for n items: the next of 256, 288, 320, ... 448, 512, 576, ... (a power
+    of two times 1 to 1.875 in eighths), so that similar scenes share one compiled program
+    while at most 1/8 of the size is padding."""
+    n = max(256, int(n))
+    step = 1 << max(0, n.bit_length() - 4)  # an eighth of the power of two below n
+    return -(-n // step) * step
 
 
 def _edges(s: _Setup, tri, ox, oy):
