@@ -19,7 +19,11 @@ def machine() -> str:
 
 
 def timed(fn, *args, repeats=20):
-    """(first-call seconds, median warm seconds over ``repeats`` calls) of fn(*args)."""
+    """(first-call seconds, median warm seconds over ``repeats`` calls) of fn(*args).
+
+    The first call includes compilation. The machines are shared and noisy: compare rows
+    measured in one run, and rerun for a second opinion.
+    """
     t0 = time.perf_counter()
     jax.block_until_ready(fn(*args))
     first = time.perf_counter() - t0

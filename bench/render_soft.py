@@ -110,6 +110,8 @@ def cost_table(size, repeats):
         ("re-shade fixed hard raster + grad", reshade_grad, (hard_frags, scene), jitted),
         ("re-shade fixed soft raster", reshade, (soft_frags, scene), jitted),
         ("re-shade fixed soft raster + grad", reshade_grad, (soft_frags, scene), jitted),
+        ("re-shade fixed soft raster, no Ks", reshade, (soft_frags, no_spec), jitted),
+        ("re-shade fixed soft raster + grad, no Ks", reshade_grad, (soft_frags, no_spec), jitted),
     ]
     results = []
     for label, fn, args, is_eager in rows:
@@ -124,13 +126,16 @@ def cost_table(size, repeats):
 
 
 def error_table(repeats):
-    """Soft-versus-hard error and time over sigma (K = 4) and over K (sigma = 0.5)."""
+    """Soft-versus-hard error and time of render() over sigma (K = 4) and K (sigma = 0.5)."""
     scene, _ = teapot_scene("normals", 256)
     hard = np.asarray(diffgz.render(scene))
     rows = []
     for sigma, k in [(s, K) for s in (2.0, 1.0, 0.5, 0.2, 0.1, 0.03, 0.01)] + [(SIGMA, k) for k in (1, 2, 8)]:
         cap = resolve_capacity(scene, grow=sigma * CUTOFF)
-        fn = eqx.filter_jit(lambda s, sg=sigma, kk=k, c=cap: diffgz.render(s, "soft", sigma=sg, gamma=1e-4, K=kk, capacity=c))
+
+        def fn(s, sg=sigma, kk=k, c=cap):
+            return diffgz.render(s, "soft", sigma=sg, gamma=1e-4, K=kk, capacity=c)
+
         _, warm = timed(fn, scene, repeats=repeats)
         err = np.abs(np.asarray(fn(scene)) - hard)
         truncated = int(diffgz.rasterize(scene, "soft", sigma=sigma, gamma=1e-4, K=k).truncated)

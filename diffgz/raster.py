@@ -217,15 +217,16 @@ def select_top(pix, key, tri, n_pix: int, T: int, K: int):
     pix, key, tri = pix.ravel(), key.ravel(), tri.ravel()
     low = -float("inf")
     chosen = []
-    for _ in range(K):  # K is static and small
-        candidate = pix < n_pix
-        for c in chosen:  # not already taken by this pixel
-            candidate &= tri != c.at[pix].get(mode="fill", fill_value=T)
+    taken = jnp.zeros(pix.shape, bool)  # the fragment's triangle is already in its pixel's list
+    for k in range(K):  # K is static and small
+        candidate = (pix < n_pix) & ~taken
         target = jnp.where(candidate, pix, n_pix)
         best = jnp.full((n_pix,), low, key.dtype).at[target].max(jnp.where(candidate, key, low), mode="drop")
         at_best = candidate & (key == best.at[target].get(mode="fill", fill_value=low))
         winner = jnp.full((n_pix,), T, jnp.int32).at[jnp.where(at_best, pix, n_pix)].min(tri, mode="drop")
         chosen.append(winner)
+        if k + 1 < K:
+            taken = taken | (tri == winner.at[pix].get(mode="fill", fill_value=T))
     return jnp.stack(chosen, axis=-1)
 
 

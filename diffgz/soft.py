@@ -17,25 +17,27 @@ The coverage is a documented equivalent of SoftRas's sigmoid(d / sigma): the sam
 (1/2 on the edge, D(d) + D(-d) = 1), but exactly 0 beyond sigma outside and 1 beyond sigma
 inside, so there is no cut-off to choose, bounding boxes grow by sigma only (not by the
 ~9 sigma where a sigmoid becomes negligible), and the band where soft and hard differ is
-2 sigma wide instead of ~10 sigma (teapot, sigma = 0.01 px: the sigmoid left 0.35% of the
-pixels more than 1/255 off the hard image).
+2 sigma wide instead of ~10 sigma (pot4.p at sigma = 0.01 px, gamma = 1e-4: the sigmoid
+left 0.35% of the pixels more than 1/255 off the hard image, the smoothstep 0.064%).
 
 Why not SoftRas's single softmax over l_k = log D_k + z'_k / gamma (and a background
 logit)? There a faint nearer triangle takes a covered pixel whenever D exp(delta z' / gamma)
 beats the covering one, i.e. within sigma delta z' / gamma pixels of every silhouette
-(measured on the teapot at sigma = 0.01, gamma = 0.003: 0.38% of pixels off by more than
-1/255, against 0.1% here), and its alpha 1 - prod (1 - D_k) lets the background through a
-quarter of every seam between two triangles (D = 1/2 each). Here a faint triangle is weighed
+(measured on pot4.cam.p with sigmoid coverage at sigma = 0.01, gamma = 0.003: 0.38% of the
+pixels off by more than 1/255; with this aggregation and coverage at gamma = 1e-4, 0.027%),
+and its alpha 1 - prod (1 - D_k) lets the background through a quarter of every seam
+between two triangles (D = 1/2 each). Here a faint triangle is weighed
 by its own coverage, two triangles meeting at a seam share the pixel (D_A + D_B = 1 there),
 a seam hides what is behind it, and a nearer triangle's soft edge blends with what it covers.
 As sigma and gamma go to 0, D, P and alpha go to 0 or 1 and the pixel to the nearest
 covering triangle: the hard image.
 
 Discontinuities, by construction: coverage has compact support, so there is none at its
-reach; only the K candidates of largest selection_key are kept per pixel (the
-count of pixels that had more is reported); triangles with zero area or a vertex behind the
-eye draw nothing; d has a kink where the nearest edge changes, and its gradient at d = 0
-exactly is 0.
+reach; only the K candidates of largest selection_key are kept per pixel (the count of
+pixels that had more is reported in Fragments.truncated), so a candidate entering or leaving
+the K is a jump; triangles with zero area or a vertex behind the eye draw nothing. Kinks
+(continuous, one-sided derivatives): d where the nearest edge changes (its gradient at d = 0
+exactly is 0), the clipped barycentrics where a clip starts, and min(1, .) in T and alpha.
 """
 
 from __future__ import annotations
