@@ -76,17 +76,17 @@ def cost_table(size, repeats):
         return shade_grad(diffgz.rasterize(s, "soft", **soft), s)
 
     @eqx.filter_jit
-    def rows_grad(s, selection, n_rows):
+    def rows_grad(s, selection, n_rows, n_slots):
         def loss(v):
             moved = eqx.tree_at(lambda q: q.mesh.positions, s, v)
-            f = _soft_rows(moved, selection, n_rows, soft_cap, True, sigma, gamma)
+            f = _soft_rows(moved, selection, n_rows, soft_cap, True, sigma, gamma, n_slots)
             return jnp.sum(diffgz.shade(f, moved) ** 2)
 
         return jax.grad(loss)(s.mesh.positions)
 
     def soft_grad_vertices(s):
-        selection, n_used = _select_soft(s, 4, soft_cap, sigma, K)
-        return rows_grad(s, selection, default_capacity(int(n_used)))
+        selection, n_used, n_slots = _select_soft(s, 4, soft_cap, sigma, K)
+        return rows_grad(s, selection, default_capacity(int(n_used)), default_capacity(int(n_slots)))
 
     def reshade(f, s):
         return diffgz.shade(f, s)
@@ -119,8 +119,9 @@ def cost_table(size, repeats):
         mb = float("nan") if is_eager else peak_mb(fn, *args)
         results.append((label, compile_s, warm_s * 1e3, mb))
     # Peak memory of the compiled differentiable part of render + vertex gradient.
-    selection, n_used = _select_soft(scene, 4, soft_cap, sigma, K)
-    mb = peak_mb(lambda s, sel: rows_grad(s, sel, default_capacity(int(n_used))), scene, selection)
+    selection, n_used, n_slots = _select_soft(scene, 4, soft_cap, sigma, K)
+    rows, slots = default_capacity(int(n_used)), default_capacity(int(n_slots))
+    mb = peak_mb(lambda s, sel: rows_grad(s, sel, rows, slots), scene, selection)
     results[5] = results[5][:3] + (mb,)
     return name, results
 

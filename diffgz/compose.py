@@ -20,12 +20,16 @@ def compose(
     """Blend K fragment colours per pixel with the background by the fragments' weights.
 
     Dense fragments (H, W, K) give the image directly; compact ones (F, K) are scattered
-    into an image of the background.
+    into an image of the background; slot rows (``slots``) are added into it.
     """
+    H, W = fragments.image_shape or fragments.background.shape
+    if fragments.slots:  # one row per occupied slot: add each into its pixel
+        delta = fragments.weight[..., None] * (colors - background)
+        image = jnp.broadcast_to(background, (H * W, 3)).astype(delta.dtype)
+        return image.at[fragments.pixel].add(delta[:, 0, :], mode="drop").reshape(H, W, 3)
     weighted = jnp.sum(fragments.weight[..., None] * colors, axis=-2)
     pixels = weighted + fragments.background[..., None] * background
     if fragments.pixel is None:
         return pixels
-    H, W = fragments.image_shape
     image = jnp.broadcast_to(background, (H * W, 3)).astype(pixels.dtype)
     return image.at[fragments.pixel].set(pixels, mode="drop").reshape(H, W, 3)

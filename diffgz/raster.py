@@ -50,6 +50,42 @@ class Fragments(eqx.Module):
     truncated: Int[Array, ""]
     pixel: Int[Array, "f"] | None = None
     image_shape: tuple | None = eqx.field(static=True, default=None)
+    slots: bool = eqx.field(static=True, default=False)
+
+
+def to_slots(fragments: Fragments, size: int) -> Fragments:
+    """Compact fragments (F, K) as one row per occupied slot (size, 1), ``slots=True``.
+
+    A soft pixel keeps K candidates but often fills fewer; shading the occupied slots only
+    costs what is there. Each row's ``pixel`` may repeat; composition adds the rows into
+    their pixels as C_bg + sum_k w_k (C_k - C_bg) (equal to the row form, since the weights
+    and the background weight sum to 1), so the background weight is implied.
+    """
+    F, K = fragments.tri.shape
+    T = jnp.max(fragments.tri)  # empty slots hold T, the largest id present
+    occupied = (fragments.weight > 0).reshape(-1)
+    (index,) = jnp.nonzero(occupied, size=size, fill_value=F * K)
+    pad = index == F * K
+    safe = jnp.minimum(index, F * K - 1)
+
+    def take(a, fill):
+        flat = a.reshape(F * K, 1, *a.shape[2:])[safe]
+        return jnp.where(pad.reshape(-1, *([1] * (flat.ndim - 1))), fill, flat)
+
+    n_pix = fragments.image_shape[0] * fragments.image_shape[1]
+    out = Fragments(
+        tri=take(fragments.tri, T),
+        weight=take(fragments.weight, 0),
+        bary=take(fragments.bary, 0),
+        depth=take(fragments.depth, 1),
+        background=jnp.zeros(size, fragments.weight.dtype),
+        overflow=fragments.overflow,
+        truncated=fragments.truncated,
+        pixel=jnp.where(pad, n_pix, fragments.pixel[safe // K]).astype(jnp.int32),
+        image_shape=fragments.image_shape,
+        slots=True,
+    )
+    return eqx.error_if(out, jnp.sum(occupied) > size, f"diffgz: more occupied slots than {size}")
 
 
 def compact(fragments: Fragments, size: int | None = None) -> Fragments:

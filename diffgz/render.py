@@ -26,6 +26,7 @@ from .raster import (
     rasterize_soft,
     select_soft,
     soft_fragments,
+    to_slots,
 )
 from .soft import CUTOFF
 from .scene import Scene
@@ -120,16 +121,19 @@ def _select_soft(scene: Scene, tile, capacity, sigma, K):
     screen, in_front = screen_space(scene)
     selection = select_soft(screen, in_front, scene.width, scene.height, sigma=sigma, K=K,
                             capacity=capacity, tile=tile)  # fmt: skip
-    used = jnp.any(selection.chosen < screen.shape[0], axis=-1)
-    return selection, jnp.sum(used)
+    occupied = selection.chosen < screen.shape[0]
+    return selection, jnp.sum(jnp.any(occupied, axis=-1)), jnp.sum(occupied)
 
 
 @eqx.filter_jit
-def _soft_rows(scene: Scene, selection, rows: int, capacity, check, sigma, gamma) -> Fragments:
+def _soft_rows(scene: Scene, selection, rows: int, capacity, check, sigma, gamma, slots=None) -> Fragments:
+    """Soft fragments for the pixels with candidates; with ``slots``, one row per slot."""
     screen, _ = screen_space(scene)
     used = jnp.any(selection.chosen < screen.shape[0], axis=-1).reshape(-1)
     (pixels,) = jnp.nonzero(used, size=rows, fill_value=used.size)
     fragments = soft_fragments(screen, selection, sigma, gamma, rows=pixels)
+    if slots is not None:
+        fragments = to_slots(fragments, slots)
     return _check_overflow(fragments, capacity) if check else fragments
 
 
@@ -154,8 +158,9 @@ def rasterize(
     size of the (triangle, tile) pair list (see ``resolve_capacity``). check: raise when
     pairs overflowed the capacity; with False, ``Fragments.overflow`` counts them and the
     image is incomplete. compact_pixels: list fragments only for the pixels that have any
-    (``raster.compact``), so that shading costs what is on screen; default: when called
-    outside jit (the pixels are counted first), dense (H, W, K) fragments under jit.
+    (``raster.compact``; soft mode: one row per occupied slot, ``raster.to_slots``), so that
+    shading costs what is on screen; default: when called outside jit (the pixels are
+    counted first), dense (H, W, K) fragments under jit.
     """
     if mode not in MODES:
         raise DiffgzError(f"unknown mode {mode!r}: expected one of {', '.join(MODES)}")
@@ -178,8 +183,9 @@ def rasterize(
     if compact_pixels and not eager:
         raise DiffgzError("compact_pixels=True needs concrete inputs (the pixels are counted)")
     if compact_pixels and mode == "soft":
-        selection, n_used = _select_soft(scene, tile, capacity, sigma, K)
-        return _soft_rows(scene, selection, default_capacity(int(n_used)), capacity, check, sigma, gamma)
+        selection, n_used, n_slots = _select_soft(scene, tile, capacity, sigma, K)
+        rows, slots = default_capacity(int(n_used)), default_capacity(int(n_slots))
+        return _soft_rows(scene, selection, rows, capacity, check, sigma, gamma, slots)
     fragments = _rasterize(scene, mode, tile, capacity, check, sigma, gamma, K)
     return compact(fragments) if compact_pixels else fragments
 

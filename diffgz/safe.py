@@ -10,9 +10,17 @@ def _tiny(dtype):
     return jnp.finfo(dtype).tiny
 
 
+def _sum_squares(v, axis=-1, keepdims=False):
+    # A trailing axis of 3 written out: XLA's CPU reduction over it is slow (in gradients too).
+    if axis in (-1, v.ndim - 1) and v.shape[-1] == 3:
+        sq = v[..., 0] * v[..., 0] + v[..., 1] * v[..., 1] + v[..., 2] * v[..., 2]
+        return sq[..., None] if keepdims else sq
+    return jnp.sum(v * v, axis=axis, keepdims=keepdims)
+
+
 def safe_norm(v, axis=-1, keepdims=False):
     """Euclidean norm whose gradient at v = 0 is 0 instead of NaN."""
-    return safe_sqrt(jnp.sum(v * v, axis=axis, keepdims=keepdims))
+    return safe_sqrt(_sum_squares(v, axis=axis, keepdims=keepdims))
 
 
 def safe_normalize(v, axis=-1):
@@ -21,7 +29,7 @@ def safe_normalize(v, axis=-1):
     A zero-length normal has no direction: it shades as a surface that faces neither the
     light nor the eye (the sign rule then drops every light), never as NaN.
     """
-    sq = jnp.sum(v * v, axis=axis, keepdims=True)
+    sq = _sum_squares(v, axis=axis, keepdims=True)
     positive = sq > 0
     inv = jnp.where(positive, 1 / jnp.sqrt(jnp.where(positive, sq, 1)), 0)
     return v * inv

@@ -169,9 +169,13 @@ def test_compact_fragments_shade_as_dense(mode):
     # equal to float32 rounding: compact and dense rows compile to differently vectorised pow
     scene = default_scene(48, 48)
     dense = diffgz.rasterize(scene, mode, compact_pixels=False)
-    listed = diffgz.rasterize(scene, mode)  # eager: compact
-    assert listed.pixel is not None and listed.tri.shape[0] < 48 * 48
-    used = int(np.sum(np.asarray(dense.background) < 1))
+    listed = diffgz.rasterize(scene, mode)  # eager: compact (soft: one row per occupied slot)
+    assert listed.pixel is not None and listed.slots == (mode == "soft")
+    if mode == "hard":
+        used = int(np.sum(np.asarray(dense.background) < 1))
+    else:
+        used = int(np.sum(np.asarray(dense.weight) > 0))
+        assert used < 48 * 48 * 4
     assert used <= listed.tri.shape[0] < 2 * max(used, 256)
     np.testing.assert_allclose(np.asarray(diffgz.shade(listed, scene)), np.asarray(diffgz.shade(dense, scene)), atol=1e-5)
     again = diffgz.compact(dense)
