@@ -14,8 +14,6 @@ dropped silently (``render`` raises on overflow).
 
 from __future__ import annotations
 
-import math
-
 import equinox as eqx
 import jax
 import jax.numpy as jnp
@@ -101,8 +99,7 @@ def compact(fragments: Fragments, size: int | None = None) -> Fragments:
     if fragments.pixel is not None:
         return fragments
     if size is None:
-        used = _used_pixels(fragments)
-        if isinstance(used, jax.core.Tracer):
+        if isinstance(fragments.weight, jax.core.Tracer):
             raise ValueError("compact() under jit needs a static size=")
         size = default_capacity(int(_count_used(fragments)))
     return _compact(fragments, size)

@@ -18,11 +18,6 @@ def _sum_squares(v, axis=-1, keepdims=False):
     return jnp.sum(v * v, axis=axis, keepdims=keepdims)
 
 
-def safe_norm(v, axis=-1, keepdims=False):
-    """Euclidean norm whose gradient at v = 0 is 0 instead of NaN."""
-    return safe_sqrt(_sum_squares(v, axis=axis, keepdims=keepdims))
-
-
 def safe_normalize(v, axis=-1):
     """v / |v|, and 0 (with zero gradient) where v = 0.
 
