@@ -51,6 +51,14 @@ class Fragments(eqx.Module):
     slots: bool = eqx.field(static=True, default=False)
 
 
+def _take_rows(flat, index, fill):
+    """Rows ``index`` of ``flat`` (n, ...), where ``index`` == n marks a padding row: fill."""
+    n = flat.shape[0]
+    rows = flat[jnp.minimum(index, n - 1)]
+    pad = (index == n).reshape(-1, *([1] * (rows.ndim - 1)))
+    return jnp.where(pad, fill, rows)
+
+
 def to_slots(fragments: Fragments, size: int) -> Fragments:
     """Compact fragments (F, K) as one row per occupied slot (size, 1), ``slots=True``.
 
@@ -63,12 +71,9 @@ def to_slots(fragments: Fragments, size: int) -> Fragments:
     T = jnp.max(fragments.tri)  # empty slots hold T, the largest id present
     occupied = (fragments.weight > 0).reshape(-1)
     (index,) = jnp.nonzero(occupied, size=size, fill_value=F * K)
-    pad = index == F * K
-    safe = jnp.minimum(index, F * K - 1)
 
     def take(a, fill):
-        flat = a.reshape(F * K, 1, *a.shape[2:])[safe]
-        return jnp.where(pad.reshape(-1, *([1] * (flat.ndim - 1))), fill, flat)
+        return _take_rows(a.reshape(F * K, 1, *a.shape[2:]), index, fill)
 
     n_pix = fragments.image_shape[0] * fragments.image_shape[1]
     out = Fragments(
@@ -79,7 +84,7 @@ def to_slots(fragments: Fragments, size: int) -> Fragments:
         background=jnp.zeros(size, fragments.weight.dtype),
         overflow=fragments.overflow,
         truncated=fragments.truncated,
-        pixel=jnp.where(pad, n_pix, fragments.pixel[safe // K]).astype(jnp.int32),
+        pixel=_take_rows(jnp.repeat(fragments.pixel, K), index, n_pix).astype(jnp.int32),
         image_shape=fragments.image_shape,
         slots=True,
     )
@@ -93,7 +98,7 @@ def compact(fragments: Fragments, size: int | None = None) -> Fragments:
     of its 256 x 256 image. ``pixel`` (F,) gives each row's flat pixel index (H * W for
     padding rows, which weigh 0); ``shade`` scatters the rows into an image of
     ``image_shape`` whose other pixels are the background. size: the static number of rows;
-    None counts them (concrete fragments only) and rounds up to a power of two. Raises if
+    None counts them (concrete fragments only) and rounds up (``default_capacity``). Raises if
     more pixels have fragments than ``size``. Compact a fixed raster once, then re-shade.
     """
     if fragments.pixel is not None:
@@ -120,12 +125,9 @@ def _compact(fragments: Fragments, size: int) -> Fragments:
     used = _used_pixels(fragments)
     n_pix = H * W
     (rows,) = jnp.nonzero(used, size=size, fill_value=n_pix)
-    pad = rows == n_pix
-    safe_rows = jnp.minimum(rows, n_pix - 1)
 
     def take(a, fill):
-        flat = a.reshape(n_pix, *a.shape[2:])[safe_rows]
-        return jnp.where(pad.reshape(-1, *([1] * (flat.ndim - 1))), fill, flat)
+        return _take_rows(a.reshape(n_pix, *a.shape[2:]), rows, fill)
 
     out = Fragments(
         tri=take(fragments.tri, jnp.max(fragments.tri)),

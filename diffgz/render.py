@@ -79,7 +79,7 @@ def resolve_capacity(
     """The (triangle, tile) pair capacity to compile for.
 
     Given: used as is. With concrete inputs: the pairs are counted first (a cheap pass) and
-    rounded up to a power of two. Under a caller's jit (traced inputs): a bound from the
+    rounded up (``raster.default_capacity``). Under a caller's jit (traced inputs): a bound from the
     static sizes, 4 pairs a triangle (more for grown boxes) plus 2 a tile; rasterize raises
     if it overflows. grow: pixels by which soft mode grows the boxes (sigma * CUTOFF).
     """
