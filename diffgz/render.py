@@ -137,6 +137,14 @@ def _soft_rows(scene: Scene, selection, rows: int, capacity, check, sigma, gamma
     return _check_overflow(fragments, capacity) if check else fragments
 
 
+@eqx.filter_jit
+def _count_slots(fragments: Fragments):
+    return jnp.sum(fragments.weight > 0)
+
+
+_to_slots = eqx.filter_jit(to_slots)
+
+
 def rasterize(
     scene: Scene,
     mode: str = "hard",
@@ -183,9 +191,10 @@ def rasterize(
     if compact_pixels and not eager:
         raise DiffgzError("compact_pixels=True needs concrete inputs (the pixels are counted)")
     if compact_pixels and mode == "soft":
-        selection, n_used, n_slots = _select_soft(scene, tile, capacity, sigma, K)
-        rows, slots = default_capacity(int(n_used)), default_capacity(int(n_slots))
-        return _soft_rows(scene, selection, rows, capacity, check, sigma, gamma, slots)
+        selection, n_used, _ = _select_soft(scene, tile, capacity, sigma, K)
+        fragments = _soft_rows(scene, selection, default_capacity(int(n_used)), capacity, check, sigma, gamma)
+        # Slots of weight exactly 0 (fully hidden candidates) are left out.
+        return _to_slots(fragments, default_capacity(int(_count_slots(fragments))))
     fragments = _rasterize(scene, mode, tile, capacity, check, sigma, gamma, K)
     return compact(fragments) if compact_pixels else fragments
 

@@ -30,17 +30,40 @@ def safe_normalize(v, axis=-1):
     return v * inv
 
 
+@jax.custom_jvp
 def safe_pow(base, exponent):
     """base ** exponent for base in [0, 1] and exponent >= 0, as C's powf: 0 ** 0 = 1.
 
-    The power is taken of a base that is never 0 (1 stands in where base = 0, and the
-    result there is set apart), so neither the value nor the gradient in base or exponent is
-    NaN there: d/ds at base 0 is 0, as is d/dbase.
+    Computed as exp(exponent * log(base)) where base > 0 (XLA's own power is about three
+    times slower on the CPU), and set apart at base = 0: 1 when exponent = 0, else 0.
+    Derivatives (a custom JVP, so forward and reverse mode both hold):
+        d/d base     = exponent * base ** (exponent - 1)   (0 at base = 0)
+        d/d exponent = base ** exponent * log(base)        (0 at base = 0)
+    each formed from finite factors, never as 0 * Inf: where the power underflows to 0
+    the derivatives are 0, and for base >= the smallest normal number and exponent <= 1e4
+    every factor is finite. At base = 0 and 0 < exponent < 1 the true derivative in base
+    is infinite; 0 stands in for it (the specular term's base R.E is clamped to [0, 1]
+    and is 0 only where the highlight is absent).
     """
+    return _pow_parts(base, exponent)[0]
+
+
+def _pow_parts(base, exponent):
     positive = base > 0
-    value = jnp.power(jnp.where(positive, base, 1), exponent)
-    at_zero = jnp.where(exponent == 0, 1, 0).astype(value.dtype)
-    return jnp.where(positive, value, at_zero)
+    log_base = jnp.log(jnp.where(positive, base, 1))
+    value = jnp.where(positive, jnp.exp(exponent * log_base), jnp.where(exponent == 0, 1, 0).astype(base.dtype))
+    return value, positive, log_base
+
+
+@safe_pow.defjvp
+def _safe_pow_jvp(primals, tangents):
+    base, exponent = primals
+    d_base, d_exponent = tangents
+    value, positive, log_base = _pow_parts(base, exponent)
+    # exponent * base ** (exponent - 1), as exp((exponent - 1) log base): finite for
+    # base >= tiny, where 1 / base is at most 1 / tiny.
+    slope = jnp.where(positive, exponent * jnp.exp((exponent - 1) * log_base), 0)
+    return value, slope * d_base + value * log_base * d_exponent
 
 
 def safe_sqrt(x):

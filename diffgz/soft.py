@@ -13,6 +13,12 @@ z_near) in [0, 1] (1 nearest; z_near, z_far the scene's depth range):
     alpha               = min(1, sum_k D_k)       (coverage of the union of the candidates)
     pixel         C     = sum_k w_k C_k + (1 - alpha) C_bg   (the background term)
 
+Where three or more layers coincide exactly every T_k can be 0; a floor epsilon = 1e-6 is
+then added to each T_k, fading in linearly as the mean transmittance sum_k D_k T_k /
+sum_k D_k falls below 1e-3 (0 above it: a continuous kink there), so that the weights stay
+defined and split the pixel by coverage. Elsewhere a fully hidden candidate weighs exactly
+0, and the compact layout (``raster.to_slots``) does not shade it.
+
 The coverage is a documented equivalent of SoftRas's sigmoid(d / sigma): the same shape
 (1/2 on the edge, D(d) + D(-d) = 1), but exactly 0 beyond sigma outside and 1 beyond sigma
 inside, so there is no cut-off to choose, bounding boxes grow by sigma only (not by the
@@ -49,6 +55,7 @@ from .safe import safe_sqrt
 
 CUTOFF = 1.0  # coverage reaches sigma * CUTOFF pixels outside a triangle, and no further
 TRANSMITTANCE_FLOOR = 1e-6  # keeps weights defined when 3 or more layers coincide exactly
+FLOOR_BELOW = 1e-3  # ... applied (fading in linearly) where the mean transmittance is below this
 
 
 def soft_terms(x, y, z, px, py):
@@ -140,7 +147,14 @@ def aggregate(d, z_prime, valid, sigma, gamma):
             occlusion[j] = occlusion[j] + Dk[k] * (1 - P_jk)
     occlusion = jnp.stack(occlusion, axis=-1)
     transmittance = 1 - jnp.minimum(occlusion, 1)
-    omega = D * (transmittance + TRANSMITTANCE_FLOOR)
+    visible = D * transmittance
+    # The floor only where the candidates' mean transmittance is below FLOOR_BELOW (three
+    # or more layers coincide): elsewhere a fully hidden fragment weighs exactly 0, so that
+    # compact fragments (``raster.to_slots``) leave it out.
+    sum_D = jnp.sum(D, axis=-1, keepdims=True)
+    mean_T = jnp.sum(visible, axis=-1, keepdims=True) / jnp.where(sum_D > 0, sum_D, 1)
+    floor = TRANSMITTANCE_FLOOR * jnp.maximum(0, 1 - mean_T / FLOOR_BELOW)
+    omega = D * (transmittance + floor)
     total = jnp.sum(omega, axis=-1, keepdims=True)
     alpha = jnp.minimum(jnp.sum(D, axis=-1), 1)
     weight = alpha[..., None] * omega / jnp.where(total > 0, total, 1)

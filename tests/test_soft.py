@@ -211,8 +211,9 @@ def test_no_specular_term_is_left_out():
     np.testing.assert_allclose(np.asarray(diffgz.render(without)), np.asarray(diffgz.render(with_zero)), atol=1e-7)
     frags = diffgz.rasterize(scene)
     hlo = jax.jit(diffgz.shade).lower(frags, without).as_text()
-    assert "power" not in hlo and "pow" not in hlo.replace("power_", "")
-    assert "power" in jax.jit(diffgz.shade).lower(frags, with_zero).as_text()
+    # The power is exp(s log b) (safe.safe_pow); nothing else in shading takes a log.
+    assert "stablehlo.log" not in hlo and "stablehlo.exponential" not in hlo and "power" not in hlo
+    assert "stablehlo.log" in jax.jit(diffgz.shade).lower(frags, with_zero).as_text()
 
 
 def test_soft_argument_errors():
