@@ -1,0 +1,165 @@
+"""The ``python -m fitting`` command line.
+
+    python -m fitting fit [SCENE.json] --target IMG [--target IMG2[@SCENE2.json] ...]
+        [--fit kd,ks,ka,spec,lights,ambient] [--init kd=0.3,ks=0.8,spec=5]
+        [--solver lm|gn|dogleg|bfgs|adam] [--mode hard|soft] [--mask all|foreground]
+        [--gauge refuse|fix|report] [--encoding auto|hw4|linear] [--out result.json]
+    python -m fitting report [--out DIR] [--quick]
+
+With no scene, ``fit`` runs the built-in demo: the package's torus scene against its own
+8-bit render, from kd=0.3, ks=0.8, ka=0.3, spec=5. Errors print one line and exit 1
+(bad arguments: 2).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+from diffgz.errors import DiffgzError
+
+DEMO_INIT = "kd=0.3,ks=0.8,ka=0.3,spec=5"
+DEMO_FIT = "ka,kd,ks,spec"
+RESIDUAL_GAIN = 10  # residual image: 0.5 + gain * (render - target), per channel
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message):
+        self.exit(2, f"{self.prog}: error: {message} (see --help)\n")
+
+
+def _parser():
+    parser = _Parser(prog="python -m fitting", description="Fit diffgz materials and lights to images.")
+    commands = parser.add_subparsers(dest="command", parser_class=_Parser)
+    p = commands.add_parser("fit", help="fit a scene's material and/or lights to target images")
+    p.add_argument("scene", nargs="?", help="scene .json (default: the built-in demo)")
+    p.add_argument("--target", action="append", default=[],
+                   help="target .ppm/.png; IMG@SCENE.json gives it its own scene (views, lightings)")
+    p.add_argument("--fit", default=None, help=f"what to fit (default {DEMO_FIT})")
+    p.add_argument("--init", default=None, help="starting values, e.g. kd=0.3,ks=0.8,spec=5 or kd=0.7/0.6/0.5")
+    p.add_argument("--solver", default="lm", choices=("lm", "gn", "dogleg", "bfgs", "adam"))
+    p.add_argument("--mode", default="hard", choices=("hard", "soft"))
+    p.add_argument("--mask", default="all", choices=("all", "foreground"))
+    p.add_argument("--gauge", default="refuse", choices=("refuse", "fix", "report"))
+    p.add_argument("--encoding", default="auto", choices=("auto", "hw4", "linear"),
+                   help="how 8/16-bit targets map to colours (auto: 8-bit = HW4 display, 16-bit = linear)")
+    p.add_argument("--sigma", type=float, default=0.5, help="soft mode: coverage blur, pixels")
+    p.add_argument("--gamma", type=float, default=0.01, help="soft mode: depth temperature")
+    p.add_argument("--max-steps", type=int, default=None)
+    p.add_argument("--float64", action="store_true", help="fit in float64 (default float32)")
+    p.add_argument("--out", default="result.json", help="result .json; the render and residual go beside it")
+    p.add_argument("--quiet", action="store_true", help="no per-iteration progress")
+    r = commands.add_parser("report", help="error against run time of every solver and mode")
+    r.add_argument("--out", default="report", help="output folder (CSV, plot, table)")
+    r.add_argument("--quick", action="store_true", help="64 px only, fewer steps (for tests)")
+    r.add_argument("--sizes", default=None, help="comma-separated sizes (default 64,128,256)")
+    return parser
+
+
+def _fit(args) -> int:
+    import jax
+
+    if args.float64:
+        jax.config.update("jax_enable_x64", True)
+    import jax.numpy as jnp
+    import numpy as np
+
+    import diffgz
+    from diffgz.display import write_image
+
+    from .errors import FitError
+    from .problem import build_problem, synthetic_target
+    from .solve import solve
+
+    dtype = jnp.float64 if args.float64 else jnp.float32
+    out = Path(args.out)
+    if out.suffix.lower() != ".json":
+        raise FitError(f"--out {out}: expected a .json path")
+    if not out.parent.is_dir():
+        raise FitError(f"--out {out}: the folder {out.parent} does not exist")
+    t0 = time.perf_counter()
+    if args.scene is None:
+        from diffgz.presets import default_scene
+
+        if args.target:
+            raise FitError("--target needs a scene file (the built-in demo makes its own target)")
+        scene = default_scene(dtype=dtype)
+        scenes, targets = [scene], [synthetic_target(scene, quantize=True)]
+        fit, init = args.fit or DEMO_FIT, args.init if args.init is not None else DEMO_INIT
+        print(f"built-in demo: the torus scene against its own 8-bit render, fitting {fit} from {init}")
+    else:
+        if not args.target:
+            raise FitError("give at least one --target image")
+        scene = diffgz.load_scene(args.scene, dtype=dtype)
+        scenes, targets = [], []
+        for t in args.target:
+            path, _, own = t.partition("@")
+            scenes.append(diffgz.load_scene(own, dtype=dtype) if own else scene)
+            targets.append(path)
+        fit, init = args.fit or DEMO_FIT, args.init
+    problem = build_problem(scenes, targets, fit, init, mode=args.mode, mask=args.mask, gauge=args.gauge,
+                            encoding=args.encoding, sigma=args.sigma, gamma=args.gamma)  # fmt: skip
+    for note in problem.spec.notes:
+        print(note)
+    print(f"fitting {len(problem.q0)} values ({', '.join(problem.spec.names)}) to {problem.n_residuals} residuals, "
+          f"{args.solver}, {args.mode} mode, {np.dtype(dtype).name}; compiling...")  # fmt: skip
+    result = solve(problem, args.solver, max_steps=args.max_steps, progress=not args.quiet)
+    print(f"{result.message}: {result.iterations} iterations, loss {result.loss:.6e}, rmse {result.rmse:.3e}, "
+          f"{result.wall_s:.3f} s after {result.compile_s:.2f} s compiling")  # fmt: skip
+    print(result.table())
+    ident = result.identifiability
+    print(f"identifiability: rank {ident['rank']} of {ident['n_params']}, condition {ident['condition']:.3g}")
+    for null in ident["null_directions"]:
+        print(f"  null direction (singular value {null['singular_value']:.2g}): {null['direction']}")
+    record = result.to_json()
+    stem = out.with_suffix("")
+    render_path, residual_path = Path(f"{stem}.render.png"), Path(f"{stem}.residual.png")
+    image = np.asarray(problem.render(result.q))
+    write_image(render_path, np.asarray(diffgz.display(image)))
+    residual = np.clip(0.5 + RESIDUAL_GAIN * (image - np.asarray(problem.data.targets[0])), 0, 1)
+    write_image(residual_path, np.asarray(diffgz.display(residual)))
+    record["images"] = {"render": str(render_path), "residual": str(residual_path),
+                        "residual_encoding": f"0.5 + {RESIDUAL_GAIN} * (render - target)"}  # fmt: skip
+    out.write_text(json.dumps(record, indent=1, allow_nan=False, default=_json_default))
+    print(f"wrote {out}, {render_path}, {residual_path} ({time.perf_counter() - t0:.1f} s in all)")
+    return 0
+
+
+def _json_default(value):
+    import numpy as np
+
+    if isinstance(value, (np.floating, np.integer)):
+        return value.item()
+    if isinstance(value, np.bool_):
+        return bool(value)
+    raise TypeError(type(value).__name__)
+
+
+def _report(args) -> int:
+    from .report import run_report
+
+    sizes = tuple(int(s) for s in args.sizes.split(",")) if args.sizes else None
+    run_report(args.out, quick=args.quick, sizes=sizes)
+    return 0
+
+
+def main(argv=None) -> int:
+    args = _parser().parse_args(argv)
+    if args.command is None:
+        _parser().print_help()
+        return 2
+    try:
+        return _fit(args) if args.command == "fit" else _report(args)
+    except DiffgzError as err:
+        print(f"fitting: error: {err}", file=sys.stderr)
+        return 1
+    except ValueError as err:  # json's allow_nan, and the like: still one line
+        print(f"fitting: error: {err}", file=sys.stderr)
+        return 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

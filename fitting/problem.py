@@ -1,0 +1,188 @@
+"""A fitting problem: targets of known geometry, what is fitted, and the residual.
+
+    r(q) = mask * (render(scene(q)) - target)        over every view, flattened
+
+With fixed geometry each view is rasterised once and the residual re-shades that raster
+(``diffgz.shade``): in hard mode the material and lights do not move edges, so the
+gradients are exact. Fitting the camera (soft mode only) renders through the soft
+rasteriser under jit at every evaluation.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import equinox as eqx
+import jax.numpy as jnp
+import numpy as np
+
+import diffgz
+from diffgz.raster import default_capacity
+from diffgz.render import resolve_capacity
+from diffgz.scene import Scene
+from diffgz.soft import CUTOFF
+
+from .errors import FitError
+from .params import ParamSpec, make_spec, parse_init
+from .targets import Target, as_target, check_size
+
+MODES = ("hard", "soft")
+MASKS = ("all", "foreground")
+
+
+class Data(eqx.Module):
+    """The traced inputs of the residual: per view, its scene, raster, target and mask."""
+
+    scenes: tuple
+    fragments: tuple  # diffgz.Fragments, or None where the raster moves
+    targets: tuple  # (H, W, 3)
+    masks: tuple  # (H, W, 1) 0/1
+
+
+@dataclasses.dataclass
+class Problem:
+    """Everything a solver needs; ``residual(q, data)`` is pure (jit, grad, jacfwd)."""
+
+    spec: ParamSpec
+    data: Data
+    q0: np.ndarray  # the initial q
+    mode: str
+    sigma: float
+    gamma: float
+    K: int
+    capacities: tuple  # soft mode with a moving raster: pair-list sizes
+    sources: tuple  # where each target came from
+    encodings: tuple
+
+    @property
+    def n_residuals(self) -> int:
+        """Residuals that count (mask pixels x 3)."""
+        return int(sum(float(jnp.sum(m)) for m in self.data.masks) * 3)
+
+    def residual(self, q, data: Data):
+        parts = []
+        for scene, fragments, target, mask, cap in zip(data.scenes, data.fragments, data.targets, data.masks, self.capacities):
+            fitted = self.spec.apply(scene, q)
+            if fragments is None:
+                image = diffgz.render(fitted, "soft", sigma=self.sigma, gamma=self.gamma, K=self.K, capacity=cap)
+            else:
+                image = diffgz.shade(fragments, fitted)
+            parts.append(((image - target) * mask).reshape(-1))
+        return parts[0] if len(parts) == 1 else jnp.concatenate(parts)
+
+    def render(self, q, view: int = 0):
+        """The float image of a view at q (for display)."""
+        d = self.data
+        fitted = self.spec.apply(d.scenes[view], jnp.asarray(q, d.scenes[view].dtype))
+        if d.fragments[view] is None:
+            return diffgz.render(fitted, "soft", sigma=self.sigma, gamma=self.gamma, K=self.K)
+        return diffgz.shade(d.fragments[view], fitted)
+
+
+def build_problem(
+    scene: Scene | list,
+    targets,
+    fit,
+    init=None,
+    *,
+    mode: str = "hard",
+    mask: str = "all",
+    gauge: str = "refuse",
+    encoding: str = "auto",
+    sigma: float = 0.5,
+    gamma: float = 0.01,
+    K: int = 4,
+) -> Problem:
+    """A Problem from a scene (or one scene per target), targets (paths, arrays or
+    ``Target``s; several views or lightings share the fitted parameters), the names to fit
+    (a list or "kd,ks,spec") and an init ("kd=0.3,spec=5" or a dict; default the scene's
+    values). See ``params.make_spec`` for ``gauge``."""
+    if mode not in MODES:
+        raise FitError(f"unknown mode {mode!r}: expected hard or soft")
+    if mask not in MASKS:
+        raise FitError(f"unknown mask {mask!r}: expected all or foreground")
+    if isinstance(targets, (str, bytes)) or not isinstance(targets, (list, tuple)):
+        targets = [targets]
+    if not targets:
+        raise FitError("no target image given")
+    targets = [as_target(t, encoding) for t in targets]
+    scenes = list(scene) if isinstance(scene, (list, tuple)) else [scene] * len(targets)
+    if len(scenes) != len(targets):
+        raise FitError(f"{len(scenes)} scenes for {len(targets)} targets: give one scene, or one per target")
+    lights = {s.lights.color.shape[0] for s in scenes}
+    if len(lights) != 1:
+        raise FitError("the scenes of a multi-view fit must have the same number of lights")
+    names = fit.split(",") if isinstance(fit, str) else list(fit)
+    spec = make_spec(names, scenes[0], gauge, mode)
+    init = parse_init(init)
+    unknown = [n for n in init if n not in _init_names(spec)]
+    if unknown:
+        raise FitError(f"--init {unknown[0]}: not a fitted parameter (fitted: {', '.join(spec.names)})")
+    q0 = spec.q_of_scene(scenes[0], _expand_init(init, spec))
+
+    frags, images, masks, caps = [], [], [], []
+    for s, t in zip(scenes, targets):
+        check_size(t, s.width, s.height)
+        dtype = s.dtype
+        if mode == "hard":
+            f = diffgz.rasterize(s)
+            cap = None
+        elif spec.moves_geometry():
+            f = None
+            cap = default_capacity(2 * resolve_capacity(s, grow=sigma * CUTOFF))  # room to move
+        else:
+            f = diffgz.rasterize(s, "soft", sigma=sigma, gamma=gamma, K=K)
+            cap = None
+        if mask == "foreground":
+            covered = np.asarray(diffgz.rasterize(s, compact_pixels=False).background) < 1
+        else:
+            covered = np.ones((s.height, s.width), bool)
+        if not covered.any():
+            raise FitError(f"{t.source}: the foreground mask is empty (no triangle on screen)")
+        frags.append(f)
+        images.append(jnp.asarray(t.image, dtype))
+        masks.append(jnp.asarray(covered[..., None], dtype))
+        caps.append(cap)
+    data = Data(tuple(scenes), tuple(frags), tuple(images), tuple(masks))
+    return Problem(spec, data, q0, mode, sigma, gamma, K, tuple(caps),
+                   tuple(t.source for t in targets), tuple(t.encoding for t in targets))  # fmt: skip
+
+
+def _init_names(spec: ParamSpec) -> set:
+    names = set(spec.names)
+    if any(n.startswith("light") for n in names):
+        names.add("lights")
+    if any(n.startswith("dir") for n in names):
+        names.add("directions")
+    return names
+
+
+def _expand_init(init: dict, spec: ParamSpec) -> dict:
+    out = {}
+    for name in spec.names:
+        if name in init:
+            out[name] = init[name]
+        elif name.startswith("light") and "lights" in init:
+            out[name] = init["lights"]
+        elif name.startswith("dir") and "directions" in init:
+            out[name] = init["directions"]
+    return out
+
+
+def synthetic_target(
+    scene: Scene, quantize: bool = False, noise: float = 0.0, seed: int = 0, mode: str = "hard", **soft
+) -> Target:
+    """The scene's own render (hard, or soft with ``soft`` = sigma, gamma, K) as a target:
+    float, or quantised as an HW4 8-bit display (bin centres), plus Gaussian noise of
+    standard deviation ``noise`` (added before quantising)."""
+    from diffgz.display import to_8bit
+
+    from .targets import decode
+
+    image = np.asarray(diffgz.render(scene, mode, **soft), np.float64)
+    if noise:
+        image = image + np.random.default_rng(seed).normal(0, noise, image.shape)
+    if quantize:
+        display = np.asarray(diffgz.display(jnp.asarray(image, scene.dtype)))
+        return decode(to_8bit(display), "hw4", "<synthetic 8-bit>")
+    return Target(image, "<synthetic>" if not noise else f"<synthetic, noise {noise:g}>", "float", None)

@@ -1,0 +1,192 @@
+"""Error against run time: every solver, both modes, several sizes, on a standard problem.
+
+The standard problem: the teapot (pot4.cam.p from ../shared; the built-in torus where it is
+absent) under the HW4 lights, fitting Ka, Kd, Ks and spec (lights known) from kd=0.3,
+ks=0.8, ka=0.3, spec=5. Each mode's target is that mode's own render at the true values
+(so the true parameters are known exactly), as a float image ("none") or as an HW4 8-bit
+display ("8-bit": the 12-bit truncation and >> 4, read back as bin centres).
+
+Writes DIR/history.csv (every iteration of every run), DIR/summary.csv and DIR/summary.md
+(time to 1e-2 and 1e-4 relative parameter error, final error, iterations, compile time)
+and DIR/error_vs_time.png. Times are wall-clock seconds after compilation, float32, on the
+machine it runs on; compile time is shown apart.
+"""
+
+from __future__ import annotations
+
+import csv
+import os
+import platform
+from pathlib import Path
+
+import jax
+import numpy as np
+
+import diffgz
+
+from .problem import build_problem, synthetic_target
+from .solve import SOLVERS, solve
+
+FIT = "ka,kd,ks,spec"
+INIT = "kd=0.3,ks=0.8,ka=0.3,spec=5"
+THRESHOLDS = (1e-2, 1e-4)
+SHARED = Path(__file__).resolve().parents[2] / "shared"
+
+
+def standard_scene(size: int):
+    path = SHARED / "scenes" / "pot4.cam.p.json"
+    if path.is_file():
+        return diffgz.load_scene(path).replace(width=size, height=size), "teapot (pot4.cam.p)"
+    from diffgz.presets import default_scene
+
+    return default_scene(size, size), "built-in torus (../shared absent)"
+
+
+def time_to(history, threshold) -> float | None:
+    """Seconds after compilation until the relative parameter error first reached threshold."""
+    for e in history:
+        if e["param_error"] <= threshold:
+            return e["time_s"]
+    return None
+
+
+def run_one(size, mode, noise, solver, max_steps=None):
+    scene, name = standard_scene(size)
+    target = synthetic_target(scene, quantize=(noise == "8-bit"), mode=mode)
+    problem = build_problem(scene, target, FIT, INIT, mode=mode)
+    truth = problem.spec.q_of_scene(scene)
+    result = solve(problem, solver, truth=truth, max_steps=max_steps, uncertainty=False)
+    return result, name
+
+
+def run_report(out, quick: bool = False, sizes=None, solvers=SOLVERS, modes=("hard", "soft")) -> dict:
+    """Run the grid, write the files, print the summary; returns {"rows", "summary"}."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    sizes = sizes or ((64,) if quick else (64, 128, 256))
+    noises = ("none", "8-bit")
+    steps = {"adam": 1500 if quick else 3000, "bfgs": 200 if quick else 500}
+    summary, history_rows = [], []
+    machine = f"{platform.machine()} {os.cpu_count()} cores, JAX {jax.__version__} on {jax.devices()[0].platform}"
+    print(f"fitting report: {FIT} from {INIT}; float32; {machine}")
+    scene_name = None
+    for size in sizes:
+        for mode in modes:
+            for noise in noises:
+                for solver in solvers:
+                    result, scene_name = run_one(size, mode, noise, solver, steps.get(solver))
+                    h = result.history
+                    row = {
+                        "size": size, "mode": mode, "noise": noise, "solver": solver,
+                        "compile_s": round(result.compile_s, 3), "wall_s": round(result.wall_s, 4),
+                        "iterations": result.iterations, "converged": result.converged,
+                        "final_error": h[-1]["param_error"], "final_rmse": h[-1]["rmse"],
+                    }  # fmt: skip
+                    for t in THRESHOLDS:
+                        row[f"time_to_{t:g}"] = time_to(h, t)
+                    summary.append(row)
+                    for e in h:
+                        history_rows.append({"size": size, "mode": mode, "noise": noise, "solver": solver,
+                                             **{k: e[k] for k in ("iter", "time_s", "loss", "rmse", "param_error")}})  # fmt: skip
+                    print(_line(row), flush=True)
+    _write_csv(out / "history.csv", history_rows)
+    _write_csv(out / "summary.csv", summary)
+    ratios = adam_ratios(summary)
+    md = _markdown(summary, ratios, scene_name, machine)
+    (out / "summary.md").write_text(md)
+    print("\n" + "\n".join(f"Adam / LM time to {r['threshold']:g}: {r['text']}" for r in ratios))
+    try:
+        plot(history_rows, summary, out / "error_vs_time.png", max(sizes))
+    except ImportError:
+        print("matplotlib is not installed: no plot (pip install 'diffgz[plot]')")
+    print(f"wrote {out}/history.csv, summary.csv, summary.md, error_vs_time.png")
+    return {"rows": history_rows, "summary": summary, "ratios": ratios}
+
+
+def adam_ratios(summary) -> list[dict]:
+    """Adam's time to each threshold over LM's, per (size, mode, noise) where both reach it."""
+    out = []
+    for t in THRESHOLDS:
+        key = f"time_to_{t:g}"
+        parts = []
+        for lm in (r for r in summary if r["solver"] == "lm"):
+            adam = next((r for r in summary if r["solver"] == "adam" and all(r[k] == lm[k] for k in ("size", "mode", "noise"))), None)
+            if adam is None or lm[key] is None:
+                continue
+            where = f"{lm['size']} {lm['mode']} {lm['noise']}"
+            if adam[key] is None:
+                parts.append((where, None, lm[key]))
+            else:
+                parts.append((where, adam[key] / max(lm[key], 1e-9), lm[key]))
+        text = "; ".join(f"{w}: " + ("Adam never reached it" if r is None else f"{r:.0f}x") for w, r, _ in parts)
+        out.append({"threshold": t, "ratios": parts, "text": text or "n/a"})
+    return out
+
+
+def _fmt_t(t):
+    return "not reached" if t is None else f"{t:.3f}"
+
+
+def _line(row) -> str:
+    return (f"{row['size']:>4} {row['mode']:<4} {row['noise']:<5} {row['solver']:<6} "
+            f"err {row['final_error']:.2e} rmse {row['final_rmse']:.2e} it {row['iterations']:>4} "
+            f"t(1e-2) {_fmt_t(row['time_to_0.01'])} t(1e-4) {_fmt_t(row['time_to_0.0001'])} "
+            f"wall {row['wall_s']:.3f} s compile {row['compile_s']:.2f} s")  # fmt: skip
+
+
+def _write_csv(path, rows):
+    with open(path, "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=list(rows[0].keys()))
+        w.writeheader()
+        w.writerows(rows)
+
+
+def _markdown(summary, ratios, scene_name, machine) -> str:
+    lines = [
+        f"# Error against run time: {scene_name}, fitting {FIT} from {INIT}",
+        "",
+        f"float32, {machine}. Seconds after compilation; relative parameter error = max over",
+        "components of |q - q_true| / |q_true|.",
+        "",
+        "| size | mode | target | solver | t to 1e-2 s | t to 1e-4 s | final error | final rmse | iterations | compile s |",
+        "|---:|---|---|---|---:|---:|---:|---:|---:|---:|",
+    ]
+    for r in summary:
+        lines.append(
+            f"| {r['size']} | {r['mode']} | {r['noise']} | {r['solver']} | {_fmt_t(r['time_to_0.01'])} | "
+            f"{_fmt_t(r['time_to_0.0001'])} | {r['final_error']:.2e} | {r['final_rmse']:.2e} | {r['iterations']} | "
+            f"{r['compile_s']:.2f} |"
+        )
+    lines += ["", *(f"Adam / LM, time to {r['threshold']:g}: {r['text']}" for r in ratios), ""]
+    return "\n".join(lines)
+
+
+def plot(history_rows, summary, path, size):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(2, 2, figsize=(12, 8), sharex=True)
+    colors = dict(zip(SOLVERS, plt.rcParams["axes.prop_cycle"].by_key()["color"]))
+    for col, noise in enumerate(("none", "8-bit")):
+        for mode, style in (("hard", "-"), ("soft", "--")):
+            for solver in SOLVERS:
+                h = [e for e in history_rows if (e["size"], e["mode"], e["noise"], e["solver"]) == (size, mode, noise, solver)]
+                if not h:
+                    continue
+                s = next(r for r in summary if (r["size"], r["mode"], r["noise"], r["solver"]) == (size, mode, noise, solver))
+                t = np.maximum([e["time_s"] for e in h], 1e-4)
+                label = f"{solver} {mode} (compile {s['compile_s']:.1f} s)"
+                axes[0, col].loglog(t, [e["param_error"] for e in h], style, color=colors[solver], label=label)
+                axes[1, col].loglog(t, [e["rmse"] for e in h], style, color=colors[solver], label=label)
+        axes[0, col].set_title(f"{size}x{size}, target noise: {noise}")
+        axes[0, col].set_ylabel("relative parameter error")
+        axes[1, col].set_ylabel("image RMSE")
+        axes[1, col].set_xlabel("wall time after compilation (s)")
+        for t in THRESHOLDS:
+            axes[0, col].axhline(t, color="grey", lw=0.5)
+    axes[0, 0].legend(fontsize=7, ncol=2)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)

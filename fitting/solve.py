@@ -1,0 +1,300 @@
+"""Solvers behind one interface, stepped one compiled iteration at a time.
+
+    lm      optimistix.LevenbergMarquardt   (default; trust region on J^T J + lambda I)
+    gn      optimistix.GaussNewton          (Hess^-1 grad ~ (J^T J)^-1 J^T r)
+    dogleg  optimistix.Dogleg
+    bfgs    optimistix.BFGS on 0.5 |r|^2
+    adam    optax.adam through optimistix.OptaxMinimiser on 0.5 |r|^2 (the first-order
+            baseline peers use; optax is an optional extra)
+
+All work in the unconstrained u (``params``) and minimise 0.5 |r|^2. Stepping by hand
+(``solver.init`` / ``step`` / ``terminate``, as ``optimistix`` does inside its loop) lets
+every iteration be timed, recorded and shown; a non-finite loss stops the fit at the last
+finite iterate, with a message, never returning NaN parameters.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optimistix as optx
+
+from .errors import FitError
+from .params import _q_to_p
+from .uncertainty import analyse
+
+SOLVERS = ("lm", "gn", "dogleg", "bfgs", "adam")
+LEAST_SQUARES = ("lm", "gn", "dogleg")
+DEFAULT_STEPS = {"lm": 100, "gn": 100, "dogleg": 100, "bfgs": 500, "adam": 3000}
+
+
+def make_solver(name: str, rtol: float, atol: float, learning_rate: float):
+    if name == "lm":
+        return optx.LevenbergMarquardt(rtol=rtol, atol=atol)
+    if name == "gn":
+        return optx.GaussNewton(rtol=rtol, atol=atol)
+    if name == "dogleg":
+        return optx.Dogleg(rtol=rtol, atol=atol)
+    if name == "bfgs":
+        return optx.BFGS(rtol=rtol, atol=atol)
+    if name == "adam":
+        try:
+            import optax
+        except ImportError:
+            raise FitError("--solver adam needs optax: pip install 'diffgz[adam]'") from None
+        return optx.OptaxMinimiser(optax.adam(learning_rate), rtol=rtol, atol=atol)
+    raise FitError(f"unknown solver {name!r}: expected one of {', '.join(SOLVERS)}")
+
+
+@dataclasses.dataclass
+class FitResult:
+    """A finished fit. q: the statistical coordinates (``params``); params and stderr
+    nested as the scene file; history: one entry per iteration."""
+
+    problem: object
+    solver: str
+    q: np.ndarray
+    params: dict
+    stderr: dict
+    meaningful: dict
+    loss: float
+    rmse: float
+    iterations: int
+    converged: bool
+    message: str
+    compile_s: float
+    wall_s: float
+    identifiability: dict
+    history: list
+
+    def table(self) -> str:
+        """The fitted components: value, standard error, whether it is meaningful."""
+        names = self.problem.spec.components
+        _, se, ok = self._flat
+        lines = [f"{'parameter':<16} {'value':>12} {'std error':>12}  meaningful"]
+        for name, v, e, m in zip(names, self.q, se, ok):
+            err = "-" if not math.isfinite(e) else f"{e:.3g}"
+            lines.append(f"{name:<16} {v:>12.6g} {err:>12}  {'yes' if m else 'no'}")
+        return "\n".join(lines)
+
+    def to_json(self) -> dict:
+        return {
+            "params": self.params,
+            "stderr": self.stderr,
+            "meaningful": self.meaningful,
+            "loss": self.loss,
+            "rmse": self.rmse,
+            "iterations": self.iterations,
+            "converged": self.converged,
+            "message": self.message,
+            "solver": self.solver,
+            "mode": self.problem.mode,
+            "dtype": str(self.problem.data.targets[0].dtype),
+            "targets": [{"source": s, "encoding": e} for s, e in zip(self.problem.sources, self.problem.encodings)],
+            "compile_s": self.compile_s,
+            "wall_s": self.wall_s,
+            "identifiability": self.identifiability,
+            "history": self.history,
+        }
+
+
+def _loss_from_state(state):
+    """0.5 |r|^2 at the accepted iterate, where the solver's state holds it."""
+    info = getattr(state, "f_info", None)
+    if info is not None and hasattr(info, "residual"):
+        return 0.5 * jnp.sum(info.residual**2)
+    if info is not None and hasattr(info, "f"):
+        return info.f
+    return None
+
+
+def solve(
+    problem,
+    solver: str = "lm",
+    *,
+    max_steps: int | None = None,
+    rtol: float = 1e-6,
+    atol: float = 1e-8,
+    learning_rate: float = 0.02,
+    progress=None,
+    truth: np.ndarray | None = None,
+    uncertainty: bool = True,
+) -> FitResult:
+    """Fit ``problem`` (``problem.build_problem``) from its q0.
+
+    progress: None (quiet), True (print to stderr) or a callable(entry dict).
+    truth: the true q, to record the relative parameter error in the history (reports).
+    Times: compile_s compiles init, step and the loss; wall_s is the iterations after it.
+    """
+    if solver not in SOLVERS:
+        raise FitError(f"unknown solver {solver!r}: expected one of {', '.join(SOLVERS)}")
+    max_steps = DEFAULT_STEPS[solver] if max_steps is None else max_steps
+    optimiser = make_solver(solver, rtol, atol, learning_rate)
+    spec, data = problem.spec, problem.data
+    dtype = data.targets[0].dtype
+
+    def residual_u(u, d):
+        return problem.residual(spec.q_of_u(u), d)
+
+    if solver in LEAST_SQUARES:
+        def fn(u, d):
+            return residual_u(u, d), None
+    else:
+        def fn(u, d):
+            r = residual_u(u, d)
+            return 0.5 * jnp.sum(r * r), None
+
+    def loss_of(u, d):
+        r = residual_u(u, d)
+        return 0.5 * jnp.sum(r * r)
+
+    tags = frozenset()
+    u0 = jnp.asarray(spec.u_of_q(problem.q0), dtype)
+    f_struct, aux_struct = jax.eval_shape(lambda u: fn(u, data), u0)
+
+    def init(u, d):
+        return optimiser.init(fn, u, d, {}, f_struct, aux_struct, tags)
+
+    def step(u, state, d):
+        u, state, _ = optimiser.step(fn, u, d, {}, state, tags)
+        done, result = optimiser.terminate(fn, u, d, {}, state, tags)
+        loss = _loss_from_state(state)
+        if loss is None or solver == "adam":  # Adam's state holds the loss before its update
+            loss = loss_of(u, d)
+        return u, state, done, result, loss, spec.q_of_u(u)
+
+    t0 = time.perf_counter()
+    init_c = eqx.filter_jit(init).lower(u0, data).compile()
+    state = init_c(u0, data)
+    step_c = eqx.filter_jit(step).lower(u0, state, data).compile()
+    loss_c = eqx.filter_jit(loss_of).lower(u0, data).compile()
+    compile_s = time.perf_counter() - t0
+
+    report = _progress(progress)
+    n_res = problem.n_residuals
+    u = u0
+    loss0 = float(loss_c(u0, data))
+    history = [_entry(0, 0.0, loss0, n_res, problem.q0, truth)]
+    report(history[-1])
+    message, converged = f"stopped after max_steps = {max_steps} steps without meeting rtol/atol", False
+    t_start = time.perf_counter()
+    it = 0
+    last_good = u0
+    for it in range(1, max_steps + 1):
+        u_new, state, done, result, loss, q = step_c(u, state, data)
+        loss = float(loss)
+        elapsed = time.perf_counter() - t_start
+        if not math.isfinite(loss) or not bool(jnp.all(jnp.isfinite(u_new))):
+            message = f"stopped at iteration {it}: the loss became non-finite; returning the last finite iterate"
+            it -= 1
+            break
+        u = last_good = u_new
+        history.append(_entry(it, elapsed, loss, n_res, np.asarray(q, float), truth))
+        report(history[-1])
+        if solver in LEAST_SQUARES and _stalled(history, rtol):
+            converged = True
+            message = f"converged (loss unchanged to {STALL_RTOL:g} relative over {STALL_STEPS} iterations)"
+            break
+        if bool(done):
+            ok = result == optx.RESULTS.successful
+            converged = bool(ok)
+            message = "converged (rtol/atol met)" if converged else f"stopped: {optx.RESULTS[result]}"
+            break
+    wall_s = time.perf_counter() - t_start
+    u = last_good
+    q = np.asarray(spec.q_of_u(u), float)
+    loss = float(loss_c(u, data))
+    if uncertainty:
+        ident, se, meaningful = analyse(problem, q)
+    else:
+        ident, se, meaningful = {}, np.full(q.shape, np.nan), np.zeros(q.shape, bool)
+    result = FitResult(
+        problem=problem, solver=solver, q=q, params={}, stderr={}, meaningful={}, loss=loss,
+        rmse=math.sqrt(2 * loss / max(n_res, 1)), iterations=it, converged=converged, message=message,
+        compile_s=compile_s, wall_s=wall_s, identifiability=ident, history=history,
+    )  # fmt: skip
+    result._flat = (q, se, meaningful)
+    _fill_params(result, q, se, meaningful)
+    return result
+
+
+STALL_STEPS = 8  # a loss that no step lowers by more than STALL_RTOL, this many times, has converged
+STALL_RTOL = 1e-6  # (float32 rounding: the solver's own rtol on y may never be met there)
+
+
+def _stalled(history, rtol) -> bool:
+    if len(history) <= STALL_STEPS:
+        return False
+    best_before = min(e["loss"] for e in history[:-STALL_STEPS])
+    recent = min(e["loss"] for e in history[-STALL_STEPS:])
+    return recent >= best_before * (1 - max(STALL_RTOL, rtol))
+
+
+def _entry(it, t, loss, n_res, q, truth):
+    e = {"iter": it, "time_s": round(t, 6), "loss": loss, "rmse": math.sqrt(2 * loss / max(n_res, 1))}
+    if truth is not None:
+        e["param_error"] = relative_error(q, truth)
+    e["q"] = [float(x) for x in q]
+    return e
+
+
+def relative_error(q, truth) -> float:
+    """max_i |q_i - t_i| / max(|t_i|, 1e-3): the worst component's relative error."""
+    q, truth = np.asarray(q, float), np.asarray(truth, float)
+    return float(np.max(np.abs(q - truth) / np.maximum(np.abs(truth), 1e-3)))
+
+
+def _progress(progress):
+    if progress is None or progress is False:
+        return lambda entry: None
+    if callable(progress):
+        return progress
+    import sys
+
+    last = [0.0]
+
+    def show(entry):
+        # Every iteration for the first 10, then at most twice a second.
+        if entry["iter"] > 10 and entry["time_s"] - last[0] < 0.5:
+            return
+        last[0] = entry["time_s"]
+        extra = f"  param err {entry['param_error']:.2e}" if "param_error" in entry else ""
+        print(f"  iter {entry['iter']:>4}  loss {entry['loss']:.6e}  rmse {entry['rmse']:.3e}"
+              f"  {entry['time_s']:7.3f} s{extra}", file=sys.stderr)  # fmt: skip
+
+    return show
+
+
+def _fill_params(result: FitResult, q, se, meaningful):
+    spec = result.problem.spec
+    L = result.problem.data.scenes[0].lights.color.shape[0]
+    values, errors, ok = {}, {}, {}
+    i = 0
+    for f in spec.fields:
+        part = jnp.asarray(q[i : i + f.size])
+        p = np.asarray(_q_to_p(f, part), float)
+        e = se[i : i + f.size]
+        if f.kind == "direction":  # propagate through the unit vector: G diag(se^2) G^T
+            G = np.asarray(jax.jacfwd(lambda x: _q_to_p(f, x))(part), float)
+            e = np.sqrt(np.maximum((G * G) @ (e * e), 0)) if np.all(np.isfinite(e)) else np.full(3, np.nan)
+        values[f.name] = p
+        errors[f.name] = np.where(np.isfinite(e), e, np.nan)
+        ok[f.name] = bool(np.all(meaningful[i : i + f.size]))
+        i += f.size
+    result.params = spec.nested(values, L)
+    result.stderr = _nan_to_none(spec.nested(errors, L))
+    result.meaningful = spec.nested(ok, L)
+
+
+def _nan_to_none(tree):
+    if isinstance(tree, dict):
+        return {k: _nan_to_none(v) for k, v in tree.items()}
+    if isinstance(tree, list):
+        return [_nan_to_none(v) for v in tree]
+    return None if isinstance(tree, float) and not math.isfinite(tree) else tree

@@ -1,0 +1,97 @@
+"""Identifiability and standard errors at a solution, from the residual's Jacobian.
+
+    J = d r / d q  (m x n, q the statistical coordinates: ``params``)
+    columns scaled to unit length: J_s = J D^-1, D = diag |J_j|, whose singular values do
+        not depend on the parameters' units;
+    rank = #{sigma_i > RANK_RTOL sigma_max}, condition = sigma_max / sigma_min;
+    null directions: the right singular vectors of the sigmas below the tolerance,
+        in named components;
+    covariance (Gauss-Newton): s^2 (J^T J)^-1, s^2 = |r|^2 / (m - n) the residual variance,
+        on the identifiable subspace; standard error = sqrt of its diagonal.
+
+A standard error is marked meaningful when its component is identifiable (not in a null
+direction), not at the edge of its range, and the fit has more residuals than parameters.
+It assumes independent residuals of equal variance: with a noiseless quantised target the
+"noise" is the 12-bit rounding (uniform, sd 16 / 4095 / sqrt 12 ~ 0.0011), and with model
+error (a soft image against a hard target) the errors are a lower bound.
+"""
+
+from __future__ import annotations
+
+import jax
+import numpy as np
+
+RANK_RTOL = 1e-6  # float32 Jacobians: singular values below this, relative, are null
+NULL_WEIGHT = 0.1  # a component takes part in a null direction above this weight
+
+
+def jacobian(problem, q) -> tuple[np.ndarray, np.ndarray]:
+    """(J (m x n), r (m,)) at q, in float64 numpy."""
+    fn = jax.jit(problem.residual)
+    q = jax.numpy.asarray(q, problem.data.targets[0].dtype)
+    J = jax.jit(jax.jacfwd(problem.residual))(q, problem.data)
+    return np.asarray(J, np.float64), np.asarray(fn(q, problem.data), np.float64)
+
+
+def analyse(problem, q) -> tuple[dict, np.ndarray, np.ndarray]:
+    """(identifiability report, standard errors of q (NaN where none), meaningful mask)."""
+    spec = problem.spec
+    names = spec.components
+    J, r = jacobian(problem, q)
+    m = problem.n_residuals
+    n = J.shape[1]
+    scale = np.linalg.norm(J, axis=0)
+    dead = scale == 0
+    scaled = J / np.where(dead, 1, scale)
+    _, s, Vt = np.linalg.svd(scaled, full_matrices=False)
+    tol = RANK_RTOL * (s[0] if s.size and s[0] > 0 else 1)
+    keep = s > tol
+    rank = int(np.sum(keep))
+    null = []
+    involved = np.zeros(n, bool) | dead
+    for i in np.flatnonzero(~keep):
+        v = Vt[i]
+        v = v / np.max(np.abs(v)) if np.max(np.abs(v)) > 0 else v
+        parts = {names[j]: round(float(v[j]), 4) for j in np.flatnonzero(np.abs(v) > NULL_WEIGHT)}
+        involved |= np.abs(v) > NULL_WEIGHT
+        null.append({"singular_value": float(s[i]), "direction": parts})
+    for j in np.flatnonzero(dead):
+        null.append({"singular_value": 0.0, "direction": {names[j]: 1.0}, "why": "the image does not depend on it"})
+    dof = m - n
+    s2 = float(r @ r) / dof if dof > 0 else float("nan")
+    # Covariance on the identifiable subspace: D^-1 V_k diag(1 / s_k^2) V_k^T D^-1.
+    Vk = Vt[keep].T / s[keep]
+    cov = s2 * (Vk @ Vk.T) / np.outer(np.where(dead, 1, scale), np.where(dead, 1, scale))
+    stderr = np.sqrt(np.maximum(np.diag(cov), 0))
+    at_edge = _at_edge(spec, np.asarray(q, float))
+    meaningful = ~involved & ~at_edge & (dof > 0)
+    stderr = np.where(involved | (dof <= 0), np.nan, stderr)
+    report = {
+        "n_params": n,
+        "n_residuals": m,
+        "rank": rank,
+        "identifiable": rank == n and not dead.any(),
+        "condition": float(s[0] / s[-1]) if s.size and s[-1] > 0 else float("inf"),
+        "singular_values": [float(x) for x in s],
+        "null_directions": null,
+        "residual_sd": float(np.sqrt(s2)) if dof > 0 else None,
+        "gauge": list(spec.notes),
+        "held": list(spec.held),
+        "at_edge": [names[j] for j in np.flatnonzero(at_edge)],
+        "scaling": "columns of J scaled to unit length",
+    }
+    return report, stderr, meaningful
+
+
+def _at_edge(spec, q) -> np.ndarray:
+    out, i = [], 0
+    for f in spec.fields:
+        part = q[i : i + f.size]
+        if f.kind == "unit":
+            out += list((part < 1e-4) | (part > 1 - 1e-4))
+        elif f.kind == "colour":
+            out += list(part < 1e-4)
+        else:
+            out += [False] * f.size
+        i += f.size
+    return np.asarray(out, bool)

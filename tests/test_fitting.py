@@ -1,0 +1,288 @@
+"""Material and light fitting (fitting/): the course's reference fit, synthetic recovery,
+uncertainty, gauge detection, quantisation model, targets and the command line."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import equinox as eqx
+import numpy as np
+import pytest
+
+import diffgz
+from conftest import HW4, ROOT, SCENES, require_shared
+from diffgz.presets import default_scene
+import fitting.targets
+from fitting import FitError, build_problem, relative_error, solve, synthetic_target
+from fitting.params import EDGE, make_spec, parse_init
+from fitting.targets import decode
+
+REFERENCE_INIT = "kd=0.3,ks=0.8,ka=0.3,spec=5"
+
+
+def reference():
+    require_shared()
+    return diffgz.load_scene(SCENES / "pot4.cam.p.json"), HW4 / "pot4.cam.p.ppm"
+
+
+def test_reference_material_fit():
+    """The course's own 8-bit image, lights known: Ka, Kd, Ks, spec from far away."""
+    scene, target = reference()
+    problem = build_problem(scene, target, "ka,kd,ks,spec", REFERENCE_INIT)
+    result = solve(problem, "lm")
+    m = result.params["material"]
+    assert result.converged, result.message
+    np.testing.assert_allclose(m["kd"], 0.7, atol=0.005)
+    np.testing.assert_allclose(m["ks"], 0.3, atol=0.005)
+    np.testing.assert_allclose(m["ka"], 0.1, atol=0.005)
+    assert abs(m["spec"] - 32) <= 0.5
+    assert result.identifiability["identifiable"] and result.identifiability["rank"] == 10
+    # The standard errors are small, finite and meaningful; the residual is the rounding's.
+    se = result.stderr["material"]
+    assert all(0 < e < 0.005 for e in se["kd"] + se["ks"] + se["ka"]) and 0 < se["spec"] < 0.5
+    assert 0.0008 < result.identifiability["residual_sd"] < 0.004
+
+
+def test_reference_light_fit():
+    scene, target = reference()
+    result = solve(build_problem(scene, target, "lights", "lights=0.5"), "lm")
+    colors = [light["color"] for light in result.params["lights"]]
+    np.testing.assert_allclose(colors, np.asarray(scene.lights.color), atol=0.01)
+    assert result.converged
+
+
+def test_bin_centres_beat_the_naive_reading():
+    """The HW4 display's bin centre (16 v + 8) / 4095, not v / 255: the naive reading biases
+    Ka by about 6% and Kd by about 0.4% on the reference image."""
+    v = np.arange(256, dtype=np.uint8).reshape(16, 16, 1).repeat(3, -1)
+    np.testing.assert_allclose(decode(v, "hw4").image, (16 * v.astype(float) + 8) / 4095)
+    np.testing.assert_allclose(decode(v, "linear").image, v / 255.0)
+    scene, target = reference()
+    fits = {enc: solve(build_problem(scene, target, "ka,kd", "ka=0.3,kd=0.3", encoding=enc), "lm", uncertainty=False)
+            for enc in ("hw4", "linear")}  # fmt: skip
+    err = {e: np.abs(np.asarray(r.params["material"]["kd"]) - 0.7).max() for e, r in fits.items()}
+    ka_err = {e: np.abs(np.asarray(r.params["material"]["ka"]) - 0.1).max() for e, r in fits.items()}
+    assert err["hw4"] < 0.0005 < 0.002 < err["linear"]
+    assert ka_err["hw4"] < 0.001 < 0.004 < ka_err["linear"]
+
+
+def small_teapot(size=96):
+    require_shared()
+    return diffgz.load_scene(SCENES / "pot4.cam.p.json").replace(width=size, height=size)
+
+
+def test_noiseless_synthetic_recovery_with_the_gauge_fixed():
+    scene = small_teapot(128)
+    target = synthetic_target(scene)
+    problem = build_problem(scene, target, "kd,ks,spec,lights", "kd=0.4,ks=0.5,spec=10,lights=0.5", gauge="fix")
+    assert problem.spec.held == ("light0",) and "light0" not in problem.spec.names
+    truth = problem.spec.q_of_scene(scene)
+    result = solve(problem, "lm", truth=truth)
+    assert relative_error(result.q, truth) <= 1e-4
+    assert result.history[-1]["param_error"] <= 1e-4 and result.history[0]["param_error"] > 0.1
+
+
+def test_noisy_errors_lie_within_three_standard_errors():
+    scene = small_teapot(128)
+    target = synthetic_target(scene, noise=1 / 255, seed=0)
+    problem = build_problem(scene, target, "kd,ks,spec,lights", "kd=0.4,ks=0.5,spec=10,lights=0.5", gauge="fix")
+    truth = problem.spec.q_of_scene(scene)
+    result = solve(problem, "lm")
+    q, se, meaningful = result._flat
+    assert meaningful.all() and np.all(np.isfinite(se)) and np.all(se > 0)
+    z = np.abs(q - truth) / se
+    assert z.max() <= 3, dict(zip(problem.spec.components, z.round(2)))
+    # The residual variance is the noise's: sd 1/255 within 5%.
+    assert result.identifiability["residual_sd"] == pytest.approx(1 / 255, rel=0.05)
+
+
+def test_gauge_ambiguous_request_is_refused_or_reported():
+    from diffgz.scene import material
+
+    scene = default_scene(48, 48)
+    target = synthetic_target(scene)
+    with pytest.raises(FitError, match="kd, ks and every light colour are not identifiable together.*--gauge fix"):
+        build_problem(scene, target, "kd,ks,lights")
+    with pytest.raises(FitError, match="ka and ambient"):
+        build_problem(scene, target, "ka,ambient")
+    # Kd and every light colour: a gauge when nothing else carries the lights' scale (no
+    # specular term); with Ks held, the highlights pin it and the request is identifiable.
+    m = scene.material
+    matte = eqx.tree_at(lambda s: s.material, scene, material(m.ka, m.kd, [0, 0, 0], m.spec))
+    matte_target = synthetic_target(matte)
+    with pytest.raises(FitError, match="kd and every light colour are not identifiable together"):
+        build_problem(matte, matte_target, "kd,lights")
+    glossy = solve(build_problem(scene, target, "kd,lights", "kd=0.5"), "lm")
+    assert glossy.identifiability["identifiable"] and glossy.identifiability["condition"] < 1e3
+    np.testing.assert_allclose(glossy.params["material"]["kd"], np.asarray(m.kd), atol=1e-4)
+    result = solve(build_problem(matte, matte_target, "kd,lights", "kd=0.5", gauge="report"), "lm")
+    ident = result.identifiability
+    assert not ident["identifiable"] and ident["rank"] <= ident["n_params"] - 1
+    directions = [set(d["direction"]) for d in ident["null_directions"]]
+    assert any({"kd[r]", "light0[r]"} <= d for d in directions)
+    assert result.stderr["material"]["kd"][0] is None and result.meaningful["material"]["kd"] is False
+
+
+def test_several_targets_share_the_parameters():
+    """Two lightings of one geometry: the material is fitted to both at once."""
+    scene = default_scene(48, 48)
+    relit = eqx.tree_at(lambda s: s.lights.color, scene, scene.lights.color[::-1])
+    targets = [synthetic_target(scene), synthetic_target(relit)]
+    problem = build_problem([scene, relit], targets, "kd,ks,spec", "kd=0.3,ks=0.6,spec=8")
+    assert problem.n_residuals == 2 * 48 * 48 * 3
+    result = solve(problem, "lm", truth=problem.spec.q_of_scene(scene))
+    assert result.history[-1]["param_error"] < 1e-4
+
+
+@pytest.mark.parametrize("solver", ["gn", "dogleg", "bfgs", "adam"])
+def test_every_solver_recovers_the_material(solver):
+    scene = default_scene(48, 48)
+    problem = build_problem(scene, synthetic_target(scene), "kd,ks,spec", "kd=0.5,ks=0.5,spec=20")
+    truth = problem.spec.q_of_scene(scene)
+    result = solve(problem, solver, truth=truth, uncertainty=False, max_steps=3000 if solver == "adam" else None)
+    assert result.history[-1]["param_error"] < (2e-3 if solver == "adam" else 1e-4)
+    assert all(np.isfinite(e["loss"]) for e in result.history)
+    times = [e["time_s"] for e in result.history]
+    assert times == sorted(times) and result.iterations == len(result.history) - 1
+
+
+@pytest.mark.slow
+def test_soft_mode_fits_the_field_of_view():
+    """Camera fields move edges: soft mode only, rendered through the soft rasteriser."""
+    scene = default_scene(48, 48)
+    with pytest.raises(FitError, match="use --mode soft"):
+        build_problem(scene, synthetic_target(scene), "fov")
+    target = synthetic_target(scene, mode="soft", sigma=1.0, gamma=0.01)
+    fov = float(scene.camera.fov)
+    problem = build_problem(scene, target, "fov,kd", {"fov": fov + 3, "kd": 0.5}, mode="soft", sigma=1.0)
+    result = solve(problem, "lm")
+    assert abs(result.params["camera"]["fov"] - fov) < 0.01
+    np.testing.assert_allclose(result.params["material"]["kd"], np.asarray(scene.material.kd), atol=1e-3)
+
+
+def test_parameter_ranges_and_parsing():
+    scene = default_scene(32, 32)
+    assert parse_init("kd=0.7/0.6/0.5,spec=5")["kd"].tolist() == [0.7, 0.6, 0.5]
+    for bad, message in [
+        ("kd=1.5", r"kd=1.5 is outside its range \[0, 1\]"),
+        ("spec=0", "spec=0 is outside its range"),
+        ("lights=-1", "outside its range"),
+        ("kd=abc", "not a number"),
+        ("kd", "expected name=value"),
+        ("ks=0.5", "not a fitted parameter"),
+    ]:
+        with pytest.raises(FitError, match=message):
+            build_problem(scene, synthetic_target(scene), "kd,spec,lights", bad, gauge="report")
+    with pytest.raises(FitError, match="unknown parameter 'shininess'"):
+        make_spec(["kd", "shininess"], scene)
+    with pytest.raises(FitError, match="the scene has 3 light"):
+        make_spec(["light7"], scene)
+    # A boundary init starts just inside: kd = 0 is EDGE, not a stuck -inf.
+    problem = build_problem(scene, synthetic_target(scene), "kd", "kd=0")
+    assert np.isfinite(problem.spec.u_of_q(problem.q0)).all()
+    assert solve(problem, "lm", uncertainty=False).q.min() > EDGE
+
+
+def test_target_checks(tmp_path):
+    scene = default_scene(32, 32)
+    with pytest.raises(FitError, match="the target is 16x16, the scene renders 32x32"):
+        build_problem(scene, np.zeros((16, 16, 3), np.uint8), "kd")
+    with pytest.raises(FitError, match="single-channel"):
+        build_problem(scene, np.zeros((32, 32), np.uint8), "kd")
+    with pytest.raises(FitError, match="transparent"):
+        build_problem(scene, np.zeros((32, 32, 4), np.uint8), "kd")
+    with pytest.raises(FitError, match="NaN or Inf"):
+        build_problem(scene, np.full((32, 32, 3), np.nan), "kd")
+    with pytest.raises(diffgz.InputFileError, match="missing.png: cannot read image"):
+        build_problem(scene, tmp_path / "missing.png", "kd")
+    (tmp_path / "junk.png").write_bytes(b"not a png")
+    with pytest.raises(diffgz.InputFileError, match="junk.png: not a readable PNG"):
+        build_problem(scene, tmp_path / "junk.png", "kd")
+    # 16-bit PNG: linear v / 65535 (read with every bit: not truncated to 8).
+    import png
+
+    image = np.asarray(diffgz.render(scene))
+    values = np.round(image * 65535).astype(np.uint16)
+    with open(tmp_path / "t16.png", "wb") as f:
+        png.Writer(32, 32, greyscale=False, bitdepth=16).write(f, values.reshape(32, 32 * 3).tolist())
+    np.testing.assert_array_equal(fitting.targets.read_target(tmp_path / "t16.png").image, values / 65535)
+    problem = build_problem(scene, tmp_path / "t16.png", "kd", "kd=0.3")
+    assert problem.encodings == ("linear",)
+    np.testing.assert_allclose(solve(problem, "lm", uncertainty=False).params["material"]["kd"], 0.7, atol=1e-4)
+
+
+def run_cli(*args, cwd=None):
+    return subprocess.run([sys.executable, "-m", "fitting", *args], capture_output=True, text=True, cwd=cwd or ROOT, timeout=600)
+
+
+def test_cli_fit_writes_the_result(tmp_path):
+    scene_path, target = (SCENES / "pot4.cam.p.json"), (HW4 / "pot4.cam.p.ppm")
+    require_shared()
+    out = tmp_path / "result.json"
+    p = run_cli("fit", str(scene_path), "--target", str(target), "--fit", "kd,ks,ka,spec", "--init", REFERENCE_INIT,
+                "--out", str(out))  # fmt: skip
+    assert p.returncode == 0, p.stderr
+    assert "iter    1" in p.stderr and "std error" in p.stdout
+    record = json.loads(out.read_text())
+    for key in ("params", "stderr", "loss", "iterations", "converged", "compile_s", "wall_s", "identifiability", "history"):
+        assert key in record
+    np.testing.assert_allclose(record["params"]["material"]["kd"], 0.7, atol=0.005)
+    assert len(record["stderr"]["material"]["kd"]) == 3 and record["converged"] is True
+    assert record["history"][0]["iter"] == 0 and {"iter", "time_s", "loss"} <= set(record["history"][-1])
+    import imageio.v3 as iio
+
+    fitted = iio.imread(tmp_path / "result.render.png")
+    from diffgz.display import read_ppm
+
+    reference_8bit = read_ppm(target)
+    assert fitted.shape == (256, 256, 3) and np.mean(np.any(fitted != reference_8bit, -1)) < 0.01
+    assert iio.imread(tmp_path / "result.residual.png").shape == (256, 256, 3)
+
+
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["--fit", "kd,shininess"], "unknown parameter 'shininess'"),
+        (["--init", "kd=2"], "outside its range"),
+        (["--target", "{tmp}/small.ppm"], "the target is 8x8, the scene renders 256x256"),
+        (["--target", "{tmp}/nothing.ppm"], "nothing.ppm: cannot read image"),
+        (["--fit", "kd,ks,lights"], "not identifiable together"),
+    ],
+)
+def test_cli_bad_input_is_one_line(tmp_path, args, message):
+    require_shared()
+    (tmp_path / "small.ppm").write_bytes(b"P6 8 8 255\n" + bytes(8 * 8 * 3))
+    args = [a.format(tmp=tmp_path) for a in args]
+    if "--target" not in args:
+        args += ["--target", str(HW4 / "pot4.cam.p.ppm")]
+    p = run_cli("fit", str(SCENES / "pot4.cam.p.json"), *args, "--out", str(tmp_path / "r.json"))
+    assert p.returncode == 1, p.stdout + p.stderr
+    lines = p.stderr.strip().splitlines()
+    assert len(lines) == 1 and message in lines[0] and lines[0].startswith("fitting: error:")
+    assert not (tmp_path / "r.json").exists()
+
+
+def test_cli_demo_needs_no_files(tmp_path):
+    p = run_cli("fit", "--quiet", "--out", str(tmp_path / "demo.json"), cwd=tmp_path)
+    assert p.returncode == 0, p.stderr
+    params = json.loads((tmp_path / "demo.json").read_text())["params"]["material"]
+    np.testing.assert_allclose(params["kd"], 0.7, atol=0.005)
+    assert abs(params["spec"] - 32) < 0.5
+
+
+@pytest.mark.slow
+def test_report_quick(tmp_path):
+    from fitting.report import run_report
+
+    out = run_report(tmp_path, quick=True, modes=("hard",))
+    for name in ("history.csv", "summary.csv", "summary.md", "error_vs_time.png"):
+        assert (tmp_path / name).stat().st_size > 0
+    rows = {(r["noise"], r["solver"]): r for r in out["summary"]}
+    assert len(rows) == 10
+    for solver in ("lm", "gn", "dogleg", "bfgs"):
+        assert rows[("none", solver)]["time_to_0.0001"] is not None
+        # 8-bit targets: the rounding leaves an error floor above 1e-4 at 64 px, below 1e-2.
+        assert 1e-4 < rows[("8-bit", solver)]["final_error"] < 1e-2
+    assert "Adam / LM" in (tmp_path / "summary.md").read_text()
