@@ -33,8 +33,11 @@ def lighting(
     differ, or either is exactly 0: that light contributes nothing. Flipping N leaves R
     unchanged (R = 2 (N.L) N - L is even in N), so only N.L changes sign.
     At the rule's boundaries (N.L or N.E crossing 0) the colour jumps; the gradient is that
-    of the side the point is on, and 0 in N at exactly 0. The final clamp has zero gradient
-    where it is active.
+    of the side the point is on, and 0 in N and L at exactly 0 (the light adds nothing).
+    The clamps (R.E to [0, 1], the colour to [0, 1]) have zero gradient where they are
+    active and, exactly at their ends, half the slope (JAX's rule for min/max ties); at
+    R.E = 0 the power's own derivative is 0 (``safe_pow``), so the highlight's gradient is 0
+    there. A saturated pixel (C >= 1) passes no gradient to anything that shades it.
     """
     Nx, Ny, Nz = N[..., 0], N[..., 1], N[..., 2]
     NE = -Nz  # N.E with E = (0, 0, -1)

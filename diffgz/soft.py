@@ -43,7 +43,9 @@ reach; only the K candidates of largest selection_key are kept per pixel (the co
 pixels that had more is reported in Fragments.truncated), so a candidate entering or leaving
 the K is a jump; triangles with zero area or a vertex behind the eye draw nothing. Kinks
 (continuous, one-sided derivatives): d where the nearest edge changes (its gradient at d = 0
-exactly is 0), the clipped barycentrics where a clip starts, and min(1, .) in T and alpha.
+exactly is 0), the clipped barycentrics where a clip starts, min(1, .) in T and alpha, and
+the depth range (z_near, z_far: a min and a max over vertices) where two vertices tie for
+nearest or farthest (JAX splits the gradient between them).
 """
 
 from __future__ import annotations

@@ -5,6 +5,7 @@
         [--solver lm|gn|dogleg|bfgs|adam] [--mode hard|soft] [--mask all|foreground]
         [--gauge refuse|fix|report] [--encoding auto|hw4|linear] [--out result.json]
     python -m fitting report [--out DIR] [--quick]
+    python -m fitting stability          # the numerical stability suite and the stiff fits
 
 With no scene, ``fit`` runs the built-in demo: the package's torus scene against its own
 8-bit render, from kd=0.3, ks=0.8, ka=0.3, spec=5. Errors print one line and exit 1
@@ -56,6 +57,7 @@ def _parser():
     r.add_argument("--out", default="report", help="output folder (CSV, plot, table)")
     r.add_argument("--quick", action="store_true", help="64 px only, fewer steps (for tests)")
     r.add_argument("--sizes", default=None, help="comma-separated sizes (default 64,128,256)")
+    commands.add_parser("stability", help="finite values and gradients on stiff and extreme cases; stiff fits")
     return parser
 
 
@@ -152,6 +154,10 @@ def main(argv=None) -> int:
         _parser().print_help()
         return 2
     try:
+        if args.command == "stability":
+            from .stability import main as stability
+
+            return stability()
         return _fit(args) if args.command == "fit" else _report(args)
     except DiffgzError as err:
         print(f"fitting: error: {err}", file=sys.stderr)

@@ -4,7 +4,9 @@ The standard problem: the teapot (pot4.cam.p from ../shared; the built-in torus 
 absent) under the HW4 lights, fitting Ka, Kd, Ks and spec (lights known) from kd=0.3,
 ks=0.8, ka=0.3, spec=5. Each mode's target is that mode's own render at the true values
 (so the true parameters are known exactly), as a float image ("none") or as an HW4 8-bit
-display ("8-bit": the 12-bit truncation and >> 4, read back as bin centres).
+display ("8-bit": the 12-bit truncation and >> 4, read back as bin centres); at 256, hard
+mode, also the course's own image pot4.cam.p.ppm ("course": made by a program none of us
+wrote, true values those of its scene file).
 
 Writes DIR/history.csv (every iteration of every run), DIR/summary.csv and DIR/summary.md
 (time to 1e-2 and 1e-4 relative parameter error, final error, iterations, compile time)
@@ -52,7 +54,10 @@ def time_to(history, threshold) -> float | None:
 
 def run_one(size, mode, noise, solver, max_steps=None):
     scene, name = standard_scene(size)
-    target = synthetic_target(scene, quantize=(noise == "8-bit"), mode=mode)
+    if noise == "course":  # the course's own reference image (256 x 256, hard mode)
+        target = SHARED / "hw4" / "pot4.cam.p.ppm"
+    else:
+        target = synthetic_target(scene, quantize=(noise == "8-bit"), mode=mode)
     problem = build_problem(scene, target, FIT, INIT, mode=mode)
     truth = problem.spec.q_of_scene(scene)
     result = solve(problem, solver, truth=truth, max_steps=max_steps, uncertainty=False)
@@ -72,7 +77,8 @@ def run_report(out, quick: bool = False, sizes=None, solvers=SOLVERS, modes=("ha
     scene_name = None
     for size in sizes:
         for mode in modes:
-            for noise in noises:
+            course = size == 256 and mode == "hard" and (SHARED / "hw4" / "pot4.cam.p.ppm").is_file()
+            for noise in noises + (("course",) if course else ()):
                 for solver in solvers:
                     result, scene_name = run_one(size, mode, noise, solver, steps.get(solver))
                     h = result.history

@@ -214,6 +214,9 @@ def solve(
         ident, se, meaningful = analyse(problem, q)
     else:
         ident, se, meaningful = {}, np.full(q.shape, np.nan), np.zeros(q.shape, bool)
+    corner = _degenerate_corner(spec, q, ident)
+    if corner:
+        converged, message = False, corner
     result = FitResult(
         problem=problem, solver=solver, q=q, params={}, stderr={}, meaningful={}, loss=loss,
         rmse=math.sqrt(2 * loss / max(n_res, 1)), iterations=it, converged=converged, message=message,
@@ -234,6 +237,25 @@ def _stalled(history, rtol) -> bool:
     best_before = min(e["loss"] for e in history[:-STALL_STEPS])
     recent = min(e["loss"] for e in history[-STALL_STEPS:])
     return recent >= best_before * (1 - max(STALL_RTOL, rtol))
+
+
+def _degenerate_corner(spec, q, ident) -> str | None:
+    """A stop at the edge of a range where other parameters lose their effect (Ks at 0,
+    where spec changes nothing) is a local minimum, not an answer: say so."""
+    from .uncertainty import _at_edge
+
+    edge = _at_edge(spec, np.asarray(q, float))
+    if not edge.any() or not ident:
+        return None
+    names = spec.components
+    at = [names[j] for j in np.flatnonzero(edge)]
+    lost = {c for d in ident["null_directions"] for c in d["direction"]} | set(ident["insensitive"])
+    lost = sorted(lost - set(at))
+    if not lost:
+        return None
+    return (f"stopped in a degenerate corner: {', '.join(at)} at the edge of the range, where "
+            f"{', '.join(lost) or 'other parameters'} barely change the image; a local minimum, not the "
+            "solution: start elsewhere")  # fmt: skip
 
 
 def _entry(it, t, loss, n_res, q, truth):

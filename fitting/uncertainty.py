@@ -9,6 +9,9 @@
     covariance (Gauss-Newton): s^2 (J^T J)^-1, s^2 = |r|^2 / (m - n) the residual variance,
         on the identifiable subspace; standard error = sqrt of its diagonal.
 
+A component is "insensitive" when a relative change of it moves the image 1e4 times less than
+the most visible component's does (|J_j| max(|q_j|, 1e-3), unscaled): spec where Ks is 0.
+
 A standard error is marked meaningful when its component is identifiable (not in a null
 direction), not at the edge of its range, and the fit has more residuals than parameters.
 It assumes independent residuals of equal variance: with a noiseless quantised target the
@@ -23,6 +26,7 @@ import numpy as np
 
 RANK_RTOL = 1e-6  # float32 Jacobians: singular values below this, relative, are null
 NULL_WEIGHT = 0.1  # a component takes part in a null direction above this weight
+INSENSITIVE_RTOL = 1e-4  # |J_j| max(|q_j|, 1e-3) below this, relative to the largest: barely seen
 
 
 def jacobian(problem, q) -> tuple[np.ndarray, np.ndarray]:
@@ -64,7 +68,10 @@ def analyse(problem, q) -> tuple[dict, np.ndarray, np.ndarray]:
     cov = s2 * (Vk @ Vk.T) / np.outer(np.where(dead, 1, scale), np.where(dead, 1, scale))
     stderr = np.sqrt(np.maximum(np.diag(cov), 0))
     at_edge = _at_edge(spec, np.asarray(q, float))
-    meaningful = ~involved & ~at_edge & (dof > 0)
+    # Sensitivity: the image change for a relative change of each component (units apart).
+    sensitivity = scale * np.maximum(np.abs(np.asarray(q, float)), 1e-3)
+    insensitive = sensitivity < INSENSITIVE_RTOL * (sensitivity.max() if sensitivity.size else 0)
+    meaningful = ~involved & ~at_edge & ~insensitive & (dof > 0)
     stderr = np.where(involved | (dof <= 0), np.nan, stderr)
     report = {
         "n_params": n,
@@ -78,6 +85,7 @@ def analyse(problem, q) -> tuple[dict, np.ndarray, np.ndarray]:
         "gauge": list(spec.notes),
         "held": list(spec.held),
         "at_edge": [names[j] for j in np.flatnonzero(at_edge)],
+        "insensitive": [names[j] for j in np.flatnonzero(insensitive & ~dead)],
         "scaling": "columns of J scaled to unit length",
     }
     return report, stderr, meaningful

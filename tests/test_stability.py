@@ -1,0 +1,166 @@
+"""The stability suite (fitting.stability): every row is a test, and the behaviour at each
+discontinuity that the docstrings describe is asserted here."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import diffgz
+from fitting import stability
+from fitting.stability import CAPACITY, SIZE, TOLERANCE, Suite, build_scene, cases, passes
+
+CASES = {c.name: c for c in cases()}
+
+
+@pytest.fixture(scope="module")
+def suite():
+    with jax.enable_x64(True):
+        yield Suite()
+
+
+@pytest.fixture(scope="module")
+def x64():
+    with jax.enable_x64(True):
+        yield
+
+
+def rows_of(suite, name):
+    case = CASES[name]
+    with jax.enable_x64(True):
+        return [suite.run(case, mode, dtype) for mode in case.modes for dtype in (jnp.float32, jnp.float64)]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", list(CASES))
+def test_stability_row(suite, name):
+    """Finite image and gradients in both precisions and modes; where smooth, the gradient
+    within 1e-4 (float64) and 1e-2 (float32) of float64 central differences."""
+    for row in rows_of(suite, name):
+        assert row.forward_finite and row.gradient_finite, stability.format_row(row)
+        assert row.error is None or row.error <= TOLERANCE[row.dtype], stability.format_row(row)
+        assert passes(row)
+
+
+def test_the_suite_covers_the_issue():
+    names = " ".join(CASES)
+    for s in ("0", "1", "32", "1000", "10000"):
+        assert f"spec s = {s}" in CASES
+    for part in ("R.E = 1", "R.E = 0", "N.L = +1e-7", "N.L = -1e-7", "N.L = 0", "N.E = 0", "zero-length normals",
+                 "near-zero normals", "opposite", "zero area", "coincident vertices", "sliver", "sub-pixel",
+                 "pixel centre", "z-fighting", "behind the eye", "straddling", "huge", "tiny", "FOV 1 ", "FOV 179",
+                 "sigma = 0.0001", "sigma = 10", "gamma = 1e-06", "gamma = 1", "no triangle", "covering the screen",
+                 "saturation"):  # fmt: skip
+        assert part in names, part
+
+
+def render(name, mode="hard", dtype=jnp.float32, edit=None):
+    case = CASES[name]
+    scene = build_scene(case, dtype)
+    if edit:
+        scene = edit(scene)
+    kw = {} if mode == "hard" else dict(sigma=case.sigma, gamma=case.gamma)
+    return scene, diffgz.rasterize(scene, mode, capacity=CAPACITY, compact_pixels=False, **kw), np.asarray(
+        diffgz.render(scene, mode, capacity=CAPACITY, **kw)
+    )
+
+
+def without(index):
+    import equinox as eqx
+
+    def edit(scene):
+        p = np.asarray(scene.mesh.positions).copy()
+        p[index] = stability.OFF
+        return eqx.tree_at(lambda s: s.mesh.positions, scene, jnp.asarray(p, scene.dtype))
+
+    return edit
+
+
+@pytest.mark.parametrize("mode", ["hard", "soft"])
+@pytest.mark.parametrize("name", ["degenerate: zero area (collinear)", "degenerate: coincident vertices",
+                                  "degenerate: two coincident vertices", "vertex behind the eye",
+                                  "triangle straddling the eye"])  # fmt: skip
+def test_skipped_triangles_draw_nothing_and_get_no_gradient(suite, name, mode):
+    """raster.rasterize_hard, soft.soft_terms, transform.to_screen: zero-area triangles and
+    triangles with a vertex behind the eye draw nothing."""
+    _, _, with_it = render(name, mode)
+    _, _, alone = render(name, mode, edit=without(1))
+    np.testing.assert_array_equal(with_it, alone)
+    (row,) = [r for r in rows_of(suite, name) if r.mode == mode and r.dtype == "float32"]
+    assert np.all(row.grads["positions"][1] == 0)
+
+
+def test_shared_edge_through_pixel_centres():
+    """Hard: the top-left rule gives each centre on the shared edge to exactly one triangle;
+    soft: the two coverages there are 1/2 each and add up to 1 (no background)."""
+    name = "edge through pixel centres (shared)"
+    _, frags, _ = render(name, "hard")
+    column = np.asarray(frags.tri)[4:12, SIZE // 2, 0]  # screen x = 8 is model x = 0 exactly
+    assert np.all(column < 4) and np.all(np.asarray(frags.weight)[4:12, SIZE // 2, 0] == 1)
+    _, soft, _ = render(name, "soft")
+    np.testing.assert_allclose(np.asarray(soft.background)[5:11, SIZE // 2], 0, atol=1e-6)
+
+
+def test_sign_rule_boundary_passes_no_gradient():
+    """shade.lighting: at N.L = 0 exactly a light adds nothing and has zero gradient in L;
+    at N.L = 1e-7 it is lit and its gradient in L is that of the lit side."""
+    for name, lit in (("N.L = 0 exactly", False), ("N.L = +1e-7", True)):
+        scene, _, image = render(name)
+        ambient_only = float(scene.material.ka[0] * scene.ambient[0])
+        assert np.allclose(image[..., 0], ambient_only) != lit
+        grad = jax.grad(lambda L: diffgz.render(scene.replace(lights=diffgz.Lights(L, scene.lights.color)),
+                                                capacity=CAPACITY).sum())(scene.lights.direction)  # fmt: skip
+        assert bool(np.any(np.asarray(grad) != 0)) == lit
+
+
+def test_saturated_pixels_pass_no_gradient():
+    """The colour clamp: where every lit pixel is saturated, Kd and the light colours get 0."""
+    scene, frags, image = render("saturation: light colours 10")
+    covered = np.asarray(frags.background) == 0
+    assert np.all(image[covered] == 1)
+    g = jax.grad(lambda kd, c: diffgz.render(scene.replace(
+        material=diffgz.Material(scene.material.ka, kd, scene.material.ks, scene.material.spec),
+        lights=diffgz.Lights(scene.lights.direction, c)), capacity=CAPACITY).sum(), argnums=(0, 1))(
+        scene.material.kd, scene.lights.color)  # fmt: skip
+    assert all(np.all(np.asarray(x) == 0) for x in g)
+
+
+def test_z_fighting():
+    """Hard: on equal depth the earlier triangle wins; soft: two coincident triangles take
+    half each; three: the transmittance floor keeps the weights defined and equal."""
+    _, frags, _ = render("coincident triangles (z-fighting)")
+    tri = np.asarray(frags.tri)[..., 0]
+    assert np.any(tri == 0) and not np.any(tri == 1)
+    for name, n in (("coincident triangles (z-fighting)", 2), ("three coincident triangles", 3)):
+        _, soft, _ = render(name, "soft")
+        w = np.asarray(soft.weight)[8, 8]
+        np.testing.assert_allclose(np.sort(w)[-n:], 1 / n, rtol=1e-5)
+
+
+def test_zero_to_the_zero_is_one():
+    """safe.safe_pow: 0^0 = 1 as powf; 0^s = 0 for s > 0; derivatives at base 0 are 0."""
+    from diffgz.safe import safe_pow
+
+    assert float(safe_pow(jnp.float32(0), jnp.float32(0))) == 1
+    assert float(safe_pow(jnp.float32(0), jnp.float32(3))) == 0
+    g = jax.grad(safe_pow, argnums=(0, 1))(jnp.float32(0), jnp.float32(0.5))
+    assert all(float(x) == 0 for x in g)
+    # s = 1e4 at R.E near 1: finite value and derivatives (no 0 * inf).
+    v, gs = jax.value_and_grad(safe_pow, argnums=1)(jnp.float32(0.9999), jnp.float32(1e4))
+    assert np.isfinite(float(v)) and np.isfinite(float(gs)) and float(gs) < 0
+
+
+@pytest.mark.slow
+def test_stiff_fits_converge_or_stop_cleanly():
+    fits = {f.name: f for f in stability.stiff_fits()}
+    assert len(fits) == 6
+    for f in fits.values():
+        assert f.finite, f.name
+        assert all(np.isfinite(e["loss"]) for e in f.history), f.name
+        assert f.ok, (f.name, f.relative_error, f.message)
+    corner = fits.pop("8-bit target (256 px), from ks=0.9, spec=2")
+    assert not corner.converged and "degenerate corner" in corner.message and "spec" in corner.message
+    for f in fits.values():  # the others reach 1e-3
+        assert f.converged and f.relative_error <= 1e-3, (f.name, f.relative_error, f.message)
