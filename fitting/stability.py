@@ -21,7 +21,6 @@ float32.
 from __future__ import annotations
 
 import dataclasses
-import math
 import time
 from typing import Callable
 
