@@ -38,6 +38,11 @@ a seam hides what is behind it, and a nearer triangle's soft edge blends with wh
 As sigma and gamma go to 0, D, P and alpha go to 0 or 1 and the pixel to the nearest
 covering triangle: the hard image.
 
+Thin triangles: coverage depends on the distance to the boundary only, so a sliver (or a
+triangle whose vertices are collinear in model space but, after the float projection, not
+exactly on screen) shows as a line of coverage up to 1/2 whatever its width; only an exactly
+zero screen area draws nothing.
+
 Discontinuities, by construction: coverage has compact support, so there is none at its
 reach; only the K candidates of largest selection_key are kept per pixel (the count of
 pixels that had more is reported in Fragments.truncated), so a candidate entering or leaving

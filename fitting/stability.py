@@ -164,9 +164,9 @@ def cases() -> list[Case]:
     behind = [[-1.0, -1.0, 0.0], [1.0, -1.0, 0.0], [0.0, 1.0, -2000.0]]
     out.append(Case("vertex behind the eye", positions=_fill([_base_positions()[0], behind])[0],
                     note="a triangle with a vertex behind the eye is skipped (no clipping, as the course)"))  # fmt: skip
-    straddle = [[-1.0, -1.0, -1000.0], [1.0, -1.0, -1000.0], [0.0, 1.0, 0.0]]
+    straddle = [[-1.0, -1.0, -1500.0], [1.0, -1.0, -500.0], [0.0, 1.0, -500.0]]  # crosses the eye's plane
     out.append(Case("triangle straddling the eye", positions=_fill([_base_positions()[0], straddle])[0],
-                    note="a vertex at the eye's depth or behind: skipped"))  # fmt: skip
+                    note="a vertex behind the eye: skipped (no clipping); one in the eye's plane is in front"))  # fmt: skip
     p, n = _fill(_base_positions()[:2])
     out.append(Case("huge model coordinates (1e6)", positions=(np.asarray(p) * 1e6).tolist(), normals=n, scale=1e-6))
     out.append(Case("tiny model coordinates (1e-6)", positions=(np.asarray(p) * 1e-6).tolist(), normals=n, scale=1e6))
