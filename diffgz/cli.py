@@ -16,14 +16,29 @@ from .errors import DiffgzError
 from .scene import INTERP_MODES
 
 
-class _Parser(argparse.ArgumentParser):
-    def error(self, message):  # one line, exit 2, as for any bad input
+class OneLineParser(argparse.ArgumentParser):
+    """Argument errors in one line, exit 2, as for any bad input (also ``python -m fitting``)."""
+
+    def error(self, message):
         self.exit(2, f"{self.prog}: error: {message} (see --help)\n")
 
 
+def dispatch(parser, run, argv, name: str) -> int:
+    """Parse, run the command, and turn a DiffgzError into one line and exit 1."""
+    args = parser.parse_args(argv)
+    if args.command is None:
+        parser.print_help()
+        return 2
+    try:
+        return run(args)
+    except DiffgzError as err:
+        print(f"{name}: error: {err}", file=sys.stderr)
+        return 1
+
+
 def _parser():
-    parser = _Parser(prog="diffgz", description="Differentiable CSCI 580 Gz (HW4) renderer in JAX.")
-    commands = parser.add_subparsers(dest="command", parser_class=_Parser)
+    parser = OneLineParser(prog="diffgz", description="Differentiable CSCI 580 Gz (HW4) renderer in JAX.")
+    commands = parser.add_subparsers(dest="command", parser_class=OneLineParser)
     p = commands.add_parser("render", help="render a scene file (or the built-in default) to an image")
     p.add_argument("scene", nargs="?", help="scene .json (default: the built-in torus scene)")
     p.add_argument("-o", "--output", default="render.png", help="output .ppm or .png (default render.png)")
@@ -54,15 +69,7 @@ def _render(args) -> int:
 
 
 def main(argv=None) -> int:
-    args = _parser().parse_args(argv)
-    if args.command is None:
-        _parser().print_help()
-        return 2
-    try:
-        return _render(args)
-    except DiffgzError as err:
-        print(f"diffgz: error: {err}", file=sys.stderr)
-        return 1
+    return dispatch(_parser(), _render, argv, "diffgz")
 
 
 if __name__ == "__main__":

@@ -14,27 +14,21 @@ With no scene, ``fit`` runs the built-in demo: the package's torus scene against
 
 from __future__ import annotations
 
-import argparse
 import json
 import sys
 import time
 from pathlib import Path
 
-from diffgz.errors import DiffgzError
+from diffgz.cli import OneLineParser, dispatch
 
 DEMO_INIT = "kd=0.3,ks=0.8,ka=0.3,spec=5"
 DEMO_FIT = "ka,kd,ks,spec"
 RESIDUAL_GAIN = 10  # residual image: 0.5 + gain * (render - target), per channel
 
 
-class _Parser(argparse.ArgumentParser):
-    def error(self, message):
-        self.exit(2, f"{self.prog}: error: {message} (see --help)\n")
-
-
 def _parser():
-    parser = _Parser(prog="python -m fitting", description="Fit diffgz materials and lights to images.")
-    commands = parser.add_subparsers(dest="command", parser_class=_Parser)
+    parser = OneLineParser(prog="python -m fitting", description="Fit diffgz materials and lights to images.")
+    commands = parser.add_subparsers(dest="command", parser_class=OneLineParser)
     p = commands.add_parser("fit", help="fit a scene's material and/or lights to target images")
     p.add_argument("scene", nargs="?", help="scene .json (default: the built-in demo)")
     p.add_argument("--target", action="append", default=[],
@@ -148,23 +142,21 @@ def _report(args) -> int:
     return 0
 
 
-def main(argv=None) -> int:
-    args = _parser().parse_args(argv)
-    if args.command is None:
-        _parser().print_help()
-        return 2
+def _run(args) -> int:
+    from .errors import FitError
+
     try:
         if args.command == "stability":
             from .stability import main as stability
 
             return stability()
         return _fit(args) if args.command == "fit" else _report(args)
-    except DiffgzError as err:
-        print(f"fitting: error: {err}", file=sys.stderr)
-        return 1
     except ValueError as err:  # json's allow_nan, and the like: still one line
-        print(f"fitting: error: {err}", file=sys.stderr)
-        return 1
+        raise FitError(str(err)) from None
+
+
+def main(argv=None) -> int:
+    return dispatch(_parser(), _run, argv, "fitting")
 
 
 if __name__ == "__main__":

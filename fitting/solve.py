@@ -72,11 +72,13 @@ class FitResult:
     wall_s: float
     identifiability: dict
     history: list
+    q_stderr: np.ndarray = None  # standard errors of q (NaN where there is none)
+    q_meaningful: np.ndarray = None  # whether each is meaningful (``uncertainty``)
 
     def table(self) -> str:
         """The fitted components: value, standard error, whether it is meaningful."""
         names = self.problem.spec.components
-        _, se, ok = self._flat
+        se, ok = self.q_stderr, self.q_meaningful
         lines = [f"{'parameter':<16} {'value':>12} {'std error':>12}  meaningful"]
         for name, v, e, m in zip(names, self.q, se, ok):
             err = "-" if not math.isfinite(e) else f"{e:.3g}"
@@ -220,9 +222,9 @@ def solve(
     result = FitResult(
         problem=problem, solver=solver, q=q, params={}, stderr={}, meaningful={}, loss=loss,
         rmse=math.sqrt(2 * loss / max(n_res, 1)), iterations=it, converged=converged, message=message,
-        compile_s=compile_s, wall_s=wall_s, identifiability=ident, history=history,
+        compile_s=compile_s, wall_s=wall_s, identifiability=ident, history=history, q_stderr=se,
+        q_meaningful=meaningful,
     )  # fmt: skip
-    result._flat = (q, se, meaningful)
     _fill_params(result, q, se, meaningful)
     return result
 

@@ -90,7 +90,7 @@ def test_noisy_errors_lie_within_three_standard_errors():
     problem = build_problem(scene, target, "kd,ks,spec,lights", "kd=0.4,ks=0.5,spec=10,lights=0.5", gauge="fix")
     truth = problem.spec.q_of_scene(scene)
     result = solve(problem, "lm")
-    q, se, meaningful = result._flat
+    q, se, meaningful = result.q, result.q_stderr, result.q_meaningful
     assert meaningful.all() and np.all(np.isfinite(se)) and np.all(se > 0)
     z = np.abs(q - truth) / se
     assert z.max() <= 3, dict(zip(problem.spec.components, z.round(2)))
