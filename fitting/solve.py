@@ -187,29 +187,31 @@ def solve(
     message, converged = f"stopped after max_steps = {max_steps} steps without meeting rtol/atol", False
     t_start = time.perf_counter()
     it = 0
-    last_good = u0
-    for it in range(1, max_steps + 1):
-        u_new, state, done, result, loss, q = step_c(u, state, data)
-        loss = float(loss)
-        elapsed = time.perf_counter() - t_start
-        if not math.isfinite(loss) or not bool(jnp.all(jnp.isfinite(u_new))):
-            message = f"stopped at iteration {it}: the loss became non-finite; returning the last finite iterate"
-            it -= 1
-            break
-        u = last_good = u_new
-        history.append(_entry(it, elapsed, loss, n_res, np.asarray(q, float), truth))
-        report(history[-1])
-        if solver in LEAST_SQUARES and _stalled(history, rtol):
-            converged = True
-            message = f"converged (loss unchanged to {STALL_RTOL:g} relative over {STALL_STEPS} iterations)"
-            break
-        if bool(done):
-            ok = result == optx.RESULTS.successful
-            converged = bool(ok)
-            message = "converged (rtol/atol met)" if converged else f"stopped: {optx.RESULTS[result]}"
-            break
+    try:
+        for it in range(1, max_steps + 1):
+            u_new, state, done, result, loss, q = step_c(u, state, data)
+            loss = float(loss)
+            elapsed = time.perf_counter() - t_start
+            if not math.isfinite(loss) or not bool(jnp.all(jnp.isfinite(u_new))):
+                message = f"stopped at iteration {it}: the loss became non-finite; returning the last finite iterate"
+                it -= 1
+                break
+            u = u_new
+            history.append(_entry(it, elapsed, loss, n_res, np.asarray(q, float), truth))
+            report(history[-1])
+            if solver in LEAST_SQUARES and _stalled(history, rtol):
+                converged = True
+                message = f"converged (loss unchanged to {STALL_RTOL:g} relative over {STALL_STEPS} iterations)"
+                break
+            if bool(done):
+                ok = result == optx.RESULTS.successful
+                converged = bool(ok)
+                message = "converged (rtol/atol met)" if converged else f"stopped: {optx.RESULTS[result]}"
+                break
+    except KeyboardInterrupt:  # keep the work done so far
+        it = len(history) - 1
+        message = f"interrupted after iteration {it}; returning the last iterate"
     wall_s = time.perf_counter() - t_start
-    u = last_good
     q = np.asarray(spec.q_of_u(u), float)
     loss = float(loss_c(u, data))
     if uncertainty:

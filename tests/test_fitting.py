@@ -286,3 +286,18 @@ def test_report_quick(tmp_path):
         # 8-bit targets: the rounding leaves an error floor above 1e-4 at 64 px, below 1e-2.
         assert 1e-4 < rows[("8-bit", solver)]["final_error"] < 1e-2
     assert "Adam / LM" in (tmp_path / "summary.md").read_text()
+
+
+def test_an_interrupted_fit_keeps_its_work():
+    """Ctrl-C during the iterations returns the last iterate, its history and a message."""
+    scene = default_scene(32, 32)
+    problem = build_problem(scene, synthetic_target(scene), "kd,spec", "kd=0.3,spec=5")
+
+    def stop_at_three(entry):
+        if entry["iter"] == 3:
+            raise KeyboardInterrupt
+
+    result = solve(problem, "lm", progress=stop_at_three, uncertainty=False)
+    assert result.iterations == 3 and len(result.history) == 4
+    assert "interrupted after iteration 3" in result.message and not result.converged
+    np.testing.assert_allclose(result.q, result.history[-1]["q"], rtol=1e-6)
