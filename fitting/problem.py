@@ -59,24 +59,24 @@ class Problem:
         """Residuals that count (mask pixels x 3)."""
         return int(sum(float(jnp.sum(m)) for m in self.data.masks) * 3)
 
+    def _image(self, scene, fragments, q, capacity=None):
+        """A view's float image at q: its fixed raster re-shaded, or a soft render where the
+        raster moves (capacity None: counted, outside jit)."""
+        fitted = self.spec.apply(scene, q)
+        if fragments is None:
+            return diffgz.render(fitted, "soft", sigma=self.sigma, gamma=self.gamma, K=self.K, capacity=capacity)
+        return diffgz.shade(fragments, fitted)
+
     def residual(self, q, data: Data):
         parts = []
         for scene, fragments, target, mask, cap in zip(data.scenes, data.fragments, data.targets, data.masks, self.capacities):
-            fitted = self.spec.apply(scene, q)
-            if fragments is None:
-                image = diffgz.render(fitted, "soft", sigma=self.sigma, gamma=self.gamma, K=self.K, capacity=cap)
-            else:
-                image = diffgz.shade(fragments, fitted)
-            parts.append(((image - target) * mask).reshape(-1))
+            parts.append(((self._image(scene, fragments, q, cap) - target) * mask).reshape(-1))
         return parts[0] if len(parts) == 1 else jnp.concatenate(parts)
 
     def render(self, q, view: int = 0):
         """The float image of a view at q (for display)."""
         d = self.data
-        fitted = self.spec.apply(d.scenes[view], jnp.asarray(q, d.scenes[view].dtype))
-        if d.fragments[view] is None:
-            return diffgz.render(fitted, "soft", sigma=self.sigma, gamma=self.gamma, K=self.K)
-        return diffgz.shade(d.fragments[view], fitted)
+        return self._image(d.scenes[view], d.fragments[view], jnp.asarray(q, d.scenes[view].dtype))
 
 
 def build_problem(

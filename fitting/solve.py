@@ -27,7 +27,7 @@ import optimistix as optx
 
 from .errors import FitError
 from .params import _q_to_p
-from .uncertainty import analyse
+from .uncertainty import analyse, at_edge
 
 SOLVERS = ("lm", "gn", "dogleg", "bfgs", "adam")
 LEAST_SQUARES = ("lm", "gn", "dogleg")
@@ -144,17 +144,12 @@ def solve(
     def residual_u(u, d):
         return problem.residual(spec.q_of_u(u), d)
 
-    if solver in LEAST_SQUARES:
-        def fn(u, d):
-            return residual_u(u, d), None
-    else:
-        def fn(u, d):
-            r = residual_u(u, d)
-            return 0.5 * jnp.sum(r * r), None
-
     def loss_of(u, d):
         r = residual_u(u, d)
         return 0.5 * jnp.sum(r * r)
+
+    def fn(u, d):  # least squares: the residual; minimisers: 0.5 |r|^2
+        return (residual_u(u, d) if solver in LEAST_SQUARES else loss_of(u, d)), None
 
     tags = frozenset()
     u0 = jnp.asarray(spec.u_of_q(problem.q0), dtype)
@@ -213,7 +208,7 @@ def solve(
         message = f"interrupted after iteration {it}; returning the last iterate"
     wall_s = time.perf_counter() - t_start
     q = np.asarray(spec.q_of_u(u), float)
-    loss = float(loss_c(u, data))
+    loss = history[-1]["loss"]  # at u: the last recorded iterate
     if uncertainty:
         ident, se, meaningful = analyse(problem, q)
     else:
@@ -246,9 +241,7 @@ def _stalled(history, rtol) -> bool:
 def _degenerate_corner(spec, q, ident) -> str | None:
     """A stop at the edge of a range where other parameters lose their effect (Ks at 0,
     where spec changes nothing) is a local minimum, not an answer: say so."""
-    from .uncertainty import _at_edge
-
-    edge = _at_edge(spec, np.asarray(q, float))
+    edge = at_edge(spec, np.asarray(q, float))
     if not edge.any() or not ident:
         return None
     names = spec.components

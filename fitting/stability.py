@@ -257,6 +257,7 @@ class Suite:
 
     def __init__(self):
         self._cache = {}
+        self._fd = {}  # (case, mode): float64 central differences, shared by both precisions
 
     def programs(self, mode, dtype):
         key = (mode, np.dtype(dtype).name)
@@ -306,9 +307,7 @@ class Suite:
         for key, gi in targets:
             base = p[key] if gi is None else geometry[gi]
             n = base.size
-            steps = case.fd_step * np.maximum(np.abs(base.reshape(-1)), 1.0)
-            if key == "spec":  # spec >= 0: a one-sided step would do at 0; s = 0 is excluded
-                steps = case.fd_step * max(abs(float(base)), 1.0) * np.ones(1)
+            steps = case.fd_step * np.maximum(np.abs(base.reshape(-1)), 1.0)  # s = 0 is excluded
             deltas = np.zeros((2 * n, n))
             for i in range(n):
                 deltas[2 * i, i], deltas[2 * i + 1, i] = steps[i], -steps[i]
@@ -324,8 +323,6 @@ class Suite:
 
     def compare(self, case, mode, grads):
         key = (case.name, mode)
-        if not hasattr(self, "_fd"):
-            self._fd = {}
         if key not in self._fd:
             self._fd[key] = self.fd_gradient(case, mode)
         fd = self._fd[key]

@@ -67,11 +67,11 @@ def analyse(problem, q) -> tuple[dict, np.ndarray, np.ndarray]:
     Vk = Vt[keep].T / s[keep]
     cov = s2 * (Vk @ Vk.T) / np.outer(np.where(dead, 1, scale), np.where(dead, 1, scale))
     stderr = np.sqrt(np.maximum(np.diag(cov), 0))
-    at_edge = _at_edge(spec, np.asarray(q, float))
+    edge = at_edge(spec, np.asarray(q, float))
     # Sensitivity: the image change for a relative change of each component (units apart).
     sensitivity = scale * np.maximum(np.abs(np.asarray(q, float)), 1e-3)
     insensitive = sensitivity < INSENSITIVE_RTOL * (sensitivity.max() if sensitivity.size else 0)
-    meaningful = ~involved & ~at_edge & ~insensitive & (dof > 0)
+    meaningful = ~involved & ~edge & ~insensitive & (dof > 0)
     stderr = np.where(involved | (dof <= 0), np.nan, stderr)
     report = {
         "n_params": n,
@@ -84,14 +84,16 @@ def analyse(problem, q) -> tuple[dict, np.ndarray, np.ndarray]:
         "residual_sd": float(np.sqrt(s2)) if dof > 0 else None,
         "gauge": list(spec.notes),
         "held": list(spec.held),
-        "at_edge": [names[j] for j in np.flatnonzero(at_edge)],
+        "at_edge": [names[j] for j in np.flatnonzero(edge)],
         "insensitive": [names[j] for j in np.flatnonzero(insensitive & ~dead)],
         "scaling": "columns of J scaled to unit length",
     }
     return report, stderr, meaningful
 
 
-def _at_edge(spec, q) -> np.ndarray:
+def at_edge(spec, q) -> np.ndarray:
+    """Per component of q: at the edge of its range (a coefficient within 1e-4 of 0 or 1,
+    a colour below 1e-4)."""
     out, i = [], 0
     for f in spec.fields:
         part = q[i : i + f.size]
