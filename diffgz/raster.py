@@ -241,15 +241,26 @@ def _tile_pixels(tile: int, dtype):
     return dx, dy, dx.astype(dtype), dy.astype(dtype)
 
 
-def select_top(pix, key, tri, n_pix: int, T: int, K: int):
+def select_top(pix, key, tri, n_pix: int, T: int, K: int, key_range=None):
     """Per pixel, the K fragments with the largest key, best first: (n_pix, K) triangle ids.
 
     pix: flat pixel index of each fragment (n_pix: dropped); key: its priority; tri: its
     triangle. Ties go to the lower triangle index (the earlier triangle). Slots with no
-    fragment hold T. Each round is one scatter-max of the key and one scatter-min of the
-    triangle among the fragments at that maximum.
+    fragment hold T.
+
+    key_range: None for exact float keys: each round is one scatter-max of the key and one
+    scatter-min of the triangle among the fragments at that maximum (the hard z-buffer).
+    (lo, hi): the keys of live fragments lie in [lo, hi], and they may be quantised: when
+    the triangle ids leave at least 16 of an int32's 31 bits, each key becomes
+    floor((key - lo) / (hi - lo) * (2^b - 1)) in the upper b bits and the triangle's rank
+    from the top in the lower bits, so that each round is one scatter-max (half the
+    scatters); keys closer than (hi - lo) / 2^b count as equal.
     """
     pix, key, tri = pix.ravel(), key.ravel(), tri.ravel()
+    tri_bits = max(1, int(T).bit_length())
+    key_bits = 31 - tri_bits
+    if key_range is not None and key_bits >= 16:
+        return _select_top_packed(pix, key, tri, n_pix, T, K, key_range, tri_bits, key_bits)
     low = -float("inf")
     chosen = []
     taken = jnp.zeros(pix.shape, bool)  # the fragment's triangle is already in its pixel's list
@@ -262,6 +273,23 @@ def select_top(pix, key, tri, n_pix: int, T: int, K: int):
         chosen.append(winner)
         if k + 1 < K:
             taken = taken | (tri == winner.at[pix].get(mode="fill", fill_value=T))
+    return jnp.stack(chosen, axis=-1)
+
+
+def _select_top_packed(pix, key, tri, n_pix, T, K, key_range, tri_bits, key_bits):
+    lo, hi = key_range
+    levels = (1 << key_bits) - 1
+    low_mask = (1 << tri_bits) - 1
+    q = jnp.floor((key - lo) * (levels / (hi - lo)))
+    q = jnp.clip(jnp.where(jnp.isfinite(q), q, 0), 0, levels).astype(jnp.int32)
+    # Larger is better in both parts: the key, then the lower triangle index. -1: no fragment.
+    packed = jnp.where(pix < n_pix, (q << tri_bits) | (low_mask - tri), -1)
+    chosen = []
+    for k in range(K):  # K is static and small
+        best = jnp.full((n_pix,), -1, jnp.int32).at[pix].max(packed, mode="drop")
+        chosen.append(jnp.where(best >= 0, low_mask - (best & low_mask), T))
+        if k + 1 < K:  # each fragment is unique (pixel, triangle), so exactly the winner drops
+            packed = jnp.where(packed == best.at[pix].get(mode="fill", fill_value=-1), -1, packed)
     return jnp.stack(chosen, axis=-1)
 
 
@@ -352,7 +380,8 @@ def select_soft(screen, in_front, width: int, height: int, *, sigma, K: int, cap
 
     Triangles are binned with their bounding boxes grown by sigma * CUTOFF pixels, where
     coverage ends; for each (triangle, tile) pair every pixel's ``selection_key`` is
-    computed and the K largest per pixel are kept.
+    computed and the K largest per pixel are kept (keys closer than 3 / 2^16 or less,
+    depending on the number of triangles, count as equal: ``select_top``).
     """
     T = screen.shape[0]
     dtype = screen.dtype
@@ -360,12 +389,13 @@ def select_soft(screen, in_front, width: int, height: int, *, sigma, K: int, cap
     reach = jax.lax.stop_gradient(soft.CUTOFF * sigma)
     s = _setup(fixed, in_front, width, height, tile, grow=reach)
     tri, ox_i, oy_i, live, overflow = _pairs(s, capacity, tile)
+    # Each pair's triangle set-up, gathered once: XLA would otherwise redo the gathers and
+    # divisions for every pixel of the tile.
+    setup = soft.triangles(*(_vertices(fixed[..., c]) for c in range(3)))
+    pair = materialized(jax.tree_util.tree_map(lambda a: a[tri][:, None], setup))
     dx, dy, fdx, fdy = _tile_pixels(tile, dtype)
     px, py = ox_i[:, None] + dx, oy_i[:, None] + dy
-    d, _, z, ok = soft.soft_terms(
-        s.x[tri][:, None, :], s.y[tri][:, None, :], s.z[tri][:, None, :],
-        px.astype(dtype), py.astype(dtype),
-    )  # fmt: skip
+    d, _, z, ok = soft.soft_terms(pair, px.astype(dtype), py.astype(dtype))
     near, far = soft.depth_range(fixed, s.valid)
     key = soft.selection_key(d, soft.inverse_depth(z, near, far), sigma)
     keep = live[:, None] & ok & (d > -reach) & (px < width) & (py < height) & (z >= 0) & (z < 1)
@@ -373,40 +403,54 @@ def select_soft(screen, in_front, width: int, height: int, *, sigma, K: int, cap
     key = materialized(jnp.where(keep, key, -jnp.inf))
     pix = jnp.where(key > -jnp.inf, py * width + px, n_pix)
     tri_px = jnp.broadcast_to(tri[:, None], pix.shape)
-    chosen = select_top(pix, key, tri_px, n_pix, T, K).reshape(height, width, K)
+    chosen = select_top(pix, key, tri_px, n_pix, T, K, key_range=soft.KEY_RANGE).reshape(height, width, K)
     candidates = jnp.zeros((n_pix,), jnp.int32).at[pix.ravel()].add(1, mode="drop")
     truncated = jnp.sum(candidates > K).astype(jnp.int32)
     return SoftSelection(chosen, s.valid, overflow, truncated)
+
+
+def _vertices(a):
+    """The columns a[:, 0], a[:, 1], a[:, 2] of a (T, 3) array."""
+    return a[:, 0], a[:, 1], a[:, 2]
 
 
 def soft_fragments(screen, selection: SoftSelection, sigma, gamma, rows=None) -> Fragments:
     """Differentiable soft fragments of the chosen triangles.
 
     rows: None for dense fragments (H, W, K); or (F,) flat pixel indices (H * W for padding)
-    for compact ones, evaluated at those pixels only.
+    for compact ones, evaluated at those pixels only. The work runs with the K candidates on
+    the leading axis (contiguous arrays for XLA's CPU loops); the result has them last.
     """
     T = screen.shape[0]
+    dtype = screen.dtype
     height, width, K = selection.chosen.shape
     if rows is None:
-        tri = selection.chosen
+        tri = jnp.moveaxis(selection.chosen, -1, 0)  # (K, H, W)
         py, px = jnp.meshgrid(jnp.arange(height), jnp.arange(width), indexing="ij")
     else:
         n_pix = height * width
         flat = selection.chosen.reshape(n_pix, K)[jnp.minimum(rows, n_pix - 1)]
-        tri = jnp.where((rows < n_pix)[:, None], flat, T)
+        tri = jnp.where((rows < n_pix)[:, None], flat, T).T  # (K, F)
         py, px = rows // width, rows % width
-    V = screen[jnp.minimum(tri, T - 1)]  # (..., K, 3, 3)
-    px, py = px.astype(screen.dtype)[..., None], py.astype(screen.dtype)[..., None]
-    d, bary, z, ok = soft.soft_terms(V[..., 0], V[..., 1], V[..., 2], px, py)
+    t = jnp.minimum(tri, T - 1)
+    setup = soft.triangles(*([col[t] for col in _vertices(screen[..., c])] for c in range(3)))
+    d, bary, z, ok = soft.soft_terms(setup, px.astype(dtype), py.astype(dtype))
     reach = jax.lax.stop_gradient(soft.CUTOFF * sigma)
-    valid = (tri < T) & selection.valid_tri[jnp.minimum(tri, T - 1)] & ok & (d > -reach)
+    valid = (tri < T) & selection.valid_tri[t] & ok & (d > -reach)
     near, far = soft.depth_range(screen, selection.valid_tri)
+    # Materialised: aggregate reads each candidate's terms in every pair it forms.
+    d, z = materialized((d, z))
     weight, background = soft.aggregate(d, soft.inverse_depth(z, near, far), valid, sigma, gamma)
+
+    def last(a):  # (K, ...) to (..., K)
+        return jnp.moveaxis(a, 0, -1)
+
+    bary = jnp.stack(bary, axis=-1)  # (K, ..., 3)
     return Fragments(
-        tri=jnp.where(valid, tri, T),
-        weight=weight,
-        bary=jnp.where(valid[..., None], bary, 0),
-        depth=jnp.where(valid, z, 1),
+        tri=last(jnp.where(valid, tri, T)),
+        weight=last(weight),
+        bary=jnp.moveaxis(jnp.where(valid[..., None], bary, 0), 0, -2),
+        depth=last(jnp.where(valid, z, 1)),
         background=background,
         overflow=selection.overflow,
         truncated=selection.truncated,

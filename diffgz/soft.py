@@ -55,8 +55,11 @@ nearest or farthest (JAX splits the gradient between them).
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import jax
 import jax.numpy as jnp
+from jaxtyping import Array
 
 from .safe import safe_sqrt
 
@@ -65,38 +68,72 @@ TRANSMITTANCE_FLOOR = 1e-6  # keeps weights defined when 3 or more layers coinci
 FLOOR_BELOW = 1e-3  # ... applied (fading in linearly) where the mean transmittance is below this
 
 
-def soft_terms(x, y, z, px, py):
-    """Signed distance, clipped barycentrics and depth of triangles at points.
+class Triangles(NamedTuple):
+    """Per-triangle set-up of ``soft_terms``: each field a tuple of 3 arrays (one per edge
+    or vertex) or an array, all of one shape (...).
 
-    x, y, z: (..., 3) screen coordinates of each triangle's vertices; px, py: points,
-    broadcastable against x[..., 0]. Returns d (...), the signed distance from the point to
-    the triangle's boundary (positive inside), bary (..., 3) clipped to the triangle and
-    renormalised (equal to the plane's barycentrics inside), z (...) interpolated with them,
-    and ok (...), False for zero-area triangles.
+    Edge k runs from vertex k+1 to vertex k+2 (it is opposite vertex k). ``inv_length2`` is
+    1 / |edge|^2 (1 for a zero-length edge), ``inv_area2`` 1 / (twice the signed area) (1
+    where it is 0), ``ok`` False for zero-area triangles.
     """
-    x0, x1, x2 = x[..., 0], x[..., 1], x[..., 2]
-    y0, y1, y2 = y[..., 0], y[..., 1], y[..., 2]
+
+    xa: tuple
+    ya: tuple
+    ex: tuple
+    ey: tuple
+    inv_length2: tuple
+    inv_area2: Array
+    z: tuple
+    ok: Array
+
+
+def triangles(x, y, z) -> Triangles:
+    """The set-up of triangles with vertex coordinates x, y, z (each a sequence of 3 arrays
+    of one shape, vertex by vertex). Written per vertex, not as a trailing axis of 3: XLA's
+    CPU loops then run over contiguous arrays (3 to 4 times faster)."""
+    x0, x1, x2 = x
+    y0, y1, y2 = y
     area2 = (x1 - x0) * (y2 - y0) - (x2 - x0) * (y1 - y0)
     ok = area2 != 0
-    inv_area = 1 / jnp.where(ok, area2, 1)  # E / area2: the barycentrics, either winding
+    xa, ya, ex, ey, inv_length2 = [], [], [], [], []
+    for a, b in ((1, 2), (2, 0), (0, 1)):
+        dx, dy = x[b] - x[a], y[b] - y[a]
+        length2 = dx * dx + dy * dy
+        xa.append(x[a])
+        ya.append(y[a])
+        ex.append(dx)
+        ey.append(dy)
+        inv_length2.append(1 / jnp.where(length2 > 0, length2, 1))
+    inv_area2 = 1 / jnp.where(ok, area2, 1)  # E / area2: the barycentrics, either winding
+    return Triangles(tuple(xa), tuple(ya), tuple(ex), tuple(ey), tuple(inv_length2), inv_area2, tuple(z), ok)
+
+
+def soft_terms(tri: Triangles, px, py):
+    """Signed distance, clipped barycentrics and depth of triangles at points.
+
+    tri: ``triangles(...)``; px, py: points, broadcastable against its arrays. Returns d, the
+    signed distance from the point to the triangle's boundary (positive inside), bary (a
+    tuple of 3) clipped to the triangle and renormalised (equal to the plane's barycentrics
+    inside), z interpolated with them, and ok, False for zero-area triangles.
+    """
     distances, bary = [], []
-    for (xa, ya), (xb, yb) in (((x1, y1), (x2, y2)), ((x2, y2), (x0, y0)), ((x0, y0), (x1, y1))):
-        ex, ey = xb - xa, yb - ya
-        rx, ry = px - xa, py - ya
-        bary.append((ex * ry - ey * rx) * inv_area)  # positive inside
-        length2 = ex * ex + ey * ey
-        t = jnp.clip((rx * ex + ry * ey) / jnp.where(length2 > 0, length2, 1), 0, 1)
+    for k in range(3):
+        ex, ey = tri.ex[k], tri.ey[k]
+        rx, ry = px - tri.xa[k], py - tri.ya[k]
+        bary.append((ex * ry - ey * rx) * tri.inv_area2)  # positive inside
+        t = jnp.clip((rx * ex + ry * ey) * tri.inv_length2[k], 0, 1)
         qx, qy = rx - t * ex, ry - t * ey
         distances.append(qx * qx + qy * qy)
-    b = jnp.stack(bary, axis=-1)
-    inside = jnp.all(b > 0, axis=-1)
+    inside = (bary[0] > 0) & (bary[1] > 0) & (bary[2] > 0)
     dist = safe_sqrt(jnp.minimum(jnp.minimum(distances[0], distances[1]), distances[2]))
     d = jnp.where(inside, dist, -dist)
-    clipped = jnp.maximum(b, 0)
-    total = jnp.sum(clipped, axis=-1, keepdims=True)
-    clipped = clipped / jnp.where(total > 0, total, 1)
-    z_at = z[..., 0] + clipped[..., 1] * (z[..., 1] - z[..., 0]) + clipped[..., 2] * (z[..., 2] - z[..., 0])
-    return d, clipped, z_at, ok
+    clipped = [jnp.maximum(b, 0) for b in bary]
+    total = clipped[0] + clipped[1] + clipped[2]
+    inv_total = 1 / jnp.where(total > 0, total, 1)
+    clipped = tuple(c * inv_total for c in clipped)
+    z0, z1, z2 = tri.z
+    z_at = z0 + clipped[1] * (z1 - z0) + clipped[2] * (z2 - z0)
+    return d, clipped, z_at, tri.ok
 
 
 def depth_range(screen, in_front):
@@ -130,39 +167,43 @@ def coverage(d, sigma):
     return t * t * t * (t * (6 * t - 15) + 10)
 
 
+KEY_RANGE = (0.0, 3.0)  # of selection_key
+
+
 def selection_key(d, z_prime, sigma):
-    """Which K candidates a pixel keeps: coverage first, then nearness (z' in [0, 1])."""
+    """Which K candidates a pixel keeps: coverage first, then nearness (z' in [0, 1]); in
+    KEY_RANGE."""
     return 2 * coverage(d, sigma) + z_prime
 
 
 def aggregate(d, z_prime, valid, sigma, gamma):
-    """Fragment weights (..., K) and background weight (...) from (..., K) candidates.
+    """Fragment weights (K, ...) and background weight (...) from K candidates, each of
+    d, z_prime and valid (K, ...): the candidates on the leading axis, so that each is a
+    contiguous array.
 
     See the module docstring for the formulas; invalid slots weigh exactly 0.
     """
-    D = jnp.where(valid, coverage(d, sigma), 0)
-    K = d.shape[-1]
+    K = d.shape[0]
+    D = [jnp.where(valid[k], coverage(d[k], sigma), 0) for k in range(K)]
     # occlusion_k = sum_{j != k} D_j P_jk, with P_jk = sigmoid((z'_j - z'_k) / gamma) the
     # soft "j is nearer than k" (a two-way softmax of z' / gamma) and P_kj = 1 - P_jk:
     # K (K - 1) / 2 sigmoids, written out (K is static and small).
-    Dk = [D[..., k] for k in range(K)]
-    occlusion = [jnp.zeros_like(Dk[0]) for _ in range(K)]
+    occlusion = [jnp.zeros_like(D[0]) for _ in range(K)]
     for j in range(K):
         for k in range(j + 1, K):
-            P_jk = jax.nn.sigmoid((z_prime[..., j] - z_prime[..., k]) / gamma)
-            occlusion[k] = occlusion[k] + Dk[j] * P_jk
-            occlusion[j] = occlusion[j] + Dk[k] * (1 - P_jk)
-    occlusion = jnp.stack(occlusion, axis=-1)
-    transmittance = 1 - jnp.minimum(occlusion, 1)
-    visible = D * transmittance
+            P_jk = jax.nn.sigmoid((z_prime[j] - z_prime[k]) / gamma)
+            occlusion[k] = occlusion[k] + D[j] * P_jk
+            occlusion[j] = occlusion[j] + D[k] * (1 - P_jk)
+    transmittance = [1 - jnp.minimum(o, 1) for o in occlusion]
     # The floor only where the candidates' mean transmittance is below FLOOR_BELOW (three
     # or more layers coincide): elsewhere a fully hidden fragment weighs exactly 0, so that
     # compact fragments (``raster.to_slots``) leave it out.
-    sum_D = jnp.sum(D, axis=-1, keepdims=True)
-    mean_T = jnp.sum(visible, axis=-1, keepdims=True) / jnp.where(sum_D > 0, sum_D, 1)
+    sum_D = sum(D)
+    visible = sum(D_k * T_k for D_k, T_k in zip(D, transmittance))
+    mean_T = visible / jnp.where(sum_D > 0, sum_D, 1)
     floor = TRANSMITTANCE_FLOOR * jnp.maximum(0, 1 - mean_T / FLOOR_BELOW)
-    omega = D * (transmittance + floor)
-    total = jnp.sum(omega, axis=-1, keepdims=True)
-    alpha = jnp.minimum(jnp.sum(D, axis=-1), 1)
-    weight = alpha[..., None] * omega / jnp.where(total > 0, total, 1)
-    return weight, 1 - alpha
+    omega = [D_k * (T_k + floor) for D_k, T_k in zip(D, transmittance)]
+    total = sum(omega)
+    alpha = jnp.minimum(sum_D, 1)
+    scale = alpha / jnp.where(total > 0, total, 1)
+    return jnp.stack([o * scale for o in omega]), 1 - alpha
