@@ -79,7 +79,7 @@ def cost_table(size, repeats):
     def rows_grad(s, selection, n_rows, n_slots):
         def loss(v):
             moved = eqx.tree_at(lambda q: q.mesh.positions, s, v)
-            f = _soft_rows(moved, selection, n_rows, soft_cap, True, sigma, gamma, n_slots)
+            f, _ = _soft_rows(moved, selection, n_rows, soft_cap, True, sigma, gamma, n_slots)
             return jnp.sum(diffgz.shade(f, moved) ** 2)
 
         return jax.grad(loss)(s.mesh.positions)

@@ -36,7 +36,8 @@ class Fragments(eqx.Module):
     background: (H, W) weight of the background colour (hard: 1 where nothing is drawn).
     overflow:   () int32 number of (triangle, tile) pairs that did not fit the capacity.
     truncated:  () int32 number of pixels that had more than K candidate fragments, of which
-                only the K of largest weight were kept (soft mode; 0 in hard mode).
+                only the K of largest ``soft.selection_key`` were kept (soft mode; 0 in
+                hard mode).
     """
 
     tri: Int[Array, "h w k"]
@@ -438,9 +439,10 @@ def soft_fragments(screen, selection: SoftSelection, sigma, gamma, rows=None) ->
     reach = jax.lax.stop_gradient(soft.CUTOFF * sigma)
     valid = (tri < T) & selection.valid_tri[t] & ok & (d > -reach)
     near, far = soft.depth_range(screen, selection.valid_tri)
-    # Materialised: aggregate reads each candidate's terms in every pair it forms.
-    d, z = materialized((d, z))
-    weight, background = soft.aggregate(d, soft.inverse_depth(z, near, far), valid, sigma, gamma)
+    # Materialised: aggregate reads each candidate's terms in every pair it forms, and z'
+    # must be computed once (``soft.aggregate``).
+    d, z, z_prime = materialized((d, z, soft.inverse_depth(z, near, far)))
+    weight, background = soft.aggregate(d, z_prime, valid, sigma, gamma)
 
     def last(a):  # (K, ...) to (..., K)
         return jnp.moveaxis(a, 0, -1)

@@ -126,23 +126,25 @@ def _select_soft(scene: Scene, tile, capacity, sigma, K):
 
 
 @eqx.filter_jit
-def _soft_rows(scene: Scene, selection, rows: int, capacity, check, sigma, gamma, slots=None) -> Fragments:
-    """Soft fragments for the pixels with candidates; with ``slots``, one row per slot."""
+def _soft_rows(scene: Scene, selection, rows: int, capacity, check, sigma, gamma, slots=None):
+    """Soft fragments for the pixels with candidates, and how many of their slots weigh more
+    than 0; with ``slots``, the fragments as one row per slot (``to_slots``)."""
     screen, _ = screen_space(scene)
-    used = jnp.any(selection.chosen < screen.shape[0], axis=-1).reshape(-1)
+    used = (selection.chosen[..., 0] < screen.shape[0]).reshape(-1)  # the best slot first
     (pixels,) = jnp.nonzero(used, size=rows, fill_value=used.size)
     fragments = soft_fragments(screen, selection, sigma, gamma, rows=pixels)
+    n_slots = jnp.sum(fragments.weight > 0)
     if slots is not None:
         fragments = to_slots(fragments, slots)
-    return _check_overflow(fragments, capacity) if check else fragments
-
-
-@eqx.filter_jit
-def _count_slots(fragments: Fragments):
-    return jnp.sum(fragments.weight > 0)
+    return (_check_overflow(fragments, capacity) if check else fragments), n_slots
 
 
 _to_slots = eqx.filter_jit(to_slots)
+
+
+@eqx.filter_jit
+def _shade_slots(fragments: Fragments, slots: int, scene: Scene) -> jax.Array:
+    return shade(to_slots(fragments, slots), scene)
 
 
 def rasterize(
@@ -170,6 +172,15 @@ def rasterize(
     shading costs what is on screen; default: when called outside jit (the pixels are
     counted first), dense (H, W, K) fragments under jit.
     """
+    fragments, slots = _rasterize_parts(scene, mode, sigma=sigma, gamma=gamma, K=K, tile=tile, capacity=capacity,
+                                        check=check, compact_pixels=compact_pixels)  # fmt: skip
+    return fragments if slots is None else _to_slots(fragments, slots)
+
+
+def _rasterize_parts(scene: Scene, mode: str, *, sigma, gamma, K: int, tile: int, capacity, check: bool,
+                      compact_pixels):  # fmt: skip
+    """``rasterize``'s work: (fragments, slots). slots: None, or (eager soft mode) the static
+    number of slots that ``to_slots`` lists the returned per-pixel fragments in."""
     if mode not in MODES:
         raise DiffgzError(f"unknown mode {mode!r}: expected one of {', '.join(MODES)}")
     if mode == "hard":
@@ -192,11 +203,12 @@ def rasterize(
         raise DiffgzError("compact_pixels=True needs concrete inputs (the pixels are counted)")
     if compact_pixels and mode == "soft":
         selection, n_used, _ = _select_soft(scene, tile, capacity, sigma, K)
-        fragments = _soft_rows(scene, selection, default_capacity(int(n_used)), capacity, check, sigma, gamma)
+        rows = default_capacity(int(n_used))
+        fragments, n_slots = _soft_rows(scene, selection, rows, capacity, check, sigma, gamma)
         # Slots of weight exactly 0 (fully hidden candidates) are left out.
-        return _to_slots(fragments, default_capacity(int(_count_slots(fragments))))
+        return fragments, default_capacity(int(n_slots))
     fragments = _rasterize(scene, mode, tile, capacity, check, sigma, gamma, K)
-    return compact(fragments) if compact_pixels else fragments
+    return (compact(fragments) if compact_pixels else fragments), None
 
 
 @eqx.filter_jit
@@ -241,8 +253,11 @@ def render(
     In hard mode, ``display(render(scene))`` is the course's 12-bit display exactly. See
     ``rasterize`` for the soft mode's sigma, gamma and K.
     """
-    fragments = rasterize(scene, mode, sigma=sigma, gamma=gamma, K=K, tile=tile, capacity=capacity)
-    return shade(fragments, scene)
+    fragments, slots = _rasterize_parts(scene, mode, sigma=sigma, gamma=gamma, K=K, tile=tile, capacity=capacity,
+                                        check=True, compact_pixels=None)  # fmt: skip
+    if slots is None:
+        return shade(fragments, scene)
+    return _shade_slots(fragments, slots, scene)  # shade(to_slots(...)) as one program
 
 
 def display(image) -> jax.Array:

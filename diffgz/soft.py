@@ -187,7 +187,10 @@ def aggregate(d, z_prime, valid, sigma, gamma):
     D = [jnp.where(valid[k], coverage(d[k], sigma), 0) for k in range(K)]
     # occlusion_k = sum_{j != k} D_j P_jk, with P_jk = sigmoid((z'_j - z'_k) / gamma) the
     # soft "j is nearer than k" (a two-way softmax of z' / gamma) and P_kj = 1 - P_jk:
-    # K (K - 1) / 2 sigmoids, written out (K is static and small).
+    # K (K - 1) / 2 sigmoids, written out (K is static and small). z_prime should be
+    # materialised (``safe.materialized``): computed inside this fusion, XLA's CPU code may
+    # contract z'_j and z'_k into multiply-adds differently, so that z'_j - z'_k is a few
+    # ulp instead of 0 for coincident layers, which then no longer hide each other exactly.
     occlusion = [jnp.zeros_like(D[0]) for _ in range(K)]
     for j in range(K):
         for k in range(j + 1, K):

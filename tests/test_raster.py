@@ -151,3 +151,24 @@ def test_barycentrics_interpolate_the_plane():
     recon = bary @ np.asarray(screen[0, :, :2])
     np.testing.assert_allclose(recon[inside], np.stack([px, py], -1)[inside], atol=1e-5)
     np.testing.assert_allclose(np.asarray(frags.depth[..., 0])[inside], (bary @ np.array([0.2, 0.4, 0.8]))[inside], atol=1e-6)
+
+
+@pytest.mark.parametrize("T", [50, 1 << 16])  # packed keys; T too large to pack: float keys
+def test_select_top_quantised_keys_keep_order_and_ties(T):
+    rng = np.random.default_rng(3)
+    n_pix, n = 40, 600
+    # Distinct (pixel, triangle) fragments, as the rasterizer makes; pixel n_pix: no fragment.
+    cell = rng.choice((n_pix + 1) * min(T, 100), n, replace=False)
+    pix = jnp.asarray(cell // min(T, 100), jnp.int32)
+    tri = jnp.asarray(cell % min(T, 100) * (T // min(T, 100)), jnp.int32)
+    # Keys on a grid of 1e-3 in [0, 3]: far coarser than the quantisation, with exact ties.
+    key = jnp.asarray(rng.integers(0, 3001, n) / 1000.0, jnp.float32)
+    exact = raster.select_top(pix, key, tri, n_pix, T, 4)
+    packed = raster.select_top(pix, key, tri, n_pix, T, 4, key_range=(0.0, 3.0))
+    np.testing.assert_array_equal(np.asarray(packed), np.asarray(exact))
+    # Against a sort, pixel by pixel: key descending, then the lower triangle.
+    p, k, t = np.asarray(pix), np.asarray(key), np.asarray(tri)
+    for q in range(n_pix):
+        mine = sorted(zip(-k[p == q], t[p == q]))[:4]
+        want = [tt for _, tt in mine] + [T] * (4 - len(mine))
+        assert list(np.asarray(packed)[q]) == want

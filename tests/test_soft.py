@@ -224,3 +224,43 @@ def test_soft_argument_errors():
         diffgz.rasterize(scene, "soft", K=0)
     with pytest.raises(diffgz.DiffgzError, match="unknown mode 'fuzzy'"):
         diffgz.rasterize(scene, "fuzzy")
+
+
+def _reach_counts(scene, reach):
+    """Per pixel, the triangles whose soft coverage reaches its centre (d > -reach), from the
+    screen-space triangles in float64: the point-to-triangle distance written out."""
+    from diffgz.render import screen_space
+
+    screen = np.asarray(screen_space(scene)[0], np.float64)
+    py, px = np.mgrid[0 : scene.height, 0 : scene.width].astype(np.float64)
+    d = []
+    for tri in screen:
+        a, b, c = tri[:, :2]
+        area = (b[0] - a[0]) * (c[1] - a[1]) - (c[0] - a[0]) * (b[1] - a[1])
+        signs, dist = [], []
+        for u, v in ((b, c), (c, a), (a, b)):
+            e = v - u
+            signs.append(np.sign(area) * (e[0] * (py - u[1]) - e[1] * (px - u[0])) > 0)
+            t = np.clip(((px - u[0]) * e[0] + (py - u[1]) * e[1]) / (e @ e), 0, 1)
+            dist.append(np.hypot(px - u[0] - t * e[0], py - u[1] - t * e[1]))
+        m = np.min(dist, axis=0)
+        d.append(np.where(np.all(signs, axis=0), m, -m))
+    return np.stack(d, axis=-1) + reach  # > 0 where the triangle reaches
+
+
+def test_truncated_counts_the_pixels_with_more_than_K_candidates():
+    scene = small_scene(jnp.float32)
+    sigma = 1.5
+    margin = _reach_counts(scene, sigma)
+    assert np.min(np.abs(margin)) > 1e-3  # no pixel centre on the reach itself
+    reaching = margin > 0
+    counts = reaching.sum(-1)
+    assert counts.max() >= 3  # the test needs pixels with 2 and 3 candidates
+    for K in (1, 2, 3, 4):
+        f = diffgz.rasterize(scene, "soft", sigma=sigma, K=K, compact_pixels=False)
+        assert int(f.truncated) == int(np.sum(counts > K)), K
+        kept = np.asarray(f.tri) < 4
+        np.testing.assert_array_equal(kept.sum(-1), np.minimum(counts, K))
+        if K == 4:  # nothing dropped: each pixel keeps exactly the triangles that reach it
+            for t in range(4):
+                np.testing.assert_array_equal(np.any(np.asarray(f.tri) == t, axis=-1), reaching[..., t])
