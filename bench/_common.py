@@ -35,6 +35,24 @@ def timed(fn, *args, repeats=20):
     return first, float(np.median(times))
 
 
+def timed_side_by_side(calls, repeats=20):
+    """[(first-call seconds, median warm seconds)] for calls [(fn, args)], the warm calls
+    interleaved (one of each per round), so that the machine's drift over the run falls on
+    every row alike and the ratios between rows are fair."""
+    first = []
+    for fn, args in calls:
+        t0 = time.perf_counter()
+        jax.block_until_ready(fn(*args))
+        first.append(time.perf_counter() - t0)
+    times = [[] for _ in calls]
+    for _ in range(repeats):
+        for i, (fn, args) in enumerate(calls):
+            t0 = time.perf_counter()
+            jax.block_until_ready(fn(*args))
+            times[i].append(time.perf_counter() - t0)
+    return [(f, float(np.median(t))) for f, t in zip(first, times)]
+
+
 def teapot_scene(interp="normals", size=256):
     """pot4.cam.p from ../shared, resized; the built-in torus where ../shared is absent."""
     import diffgz

@@ -3,8 +3,9 @@
     python bench/render_soft.py            # 256 and 512, float32
     python bench/render_soft.py --quick    # 256 only, fewer repeats
 
-Every row is measured in this one run (median of the warm calls, compile excluded), on the
-teapot (pot4.cam.p, Phong) from ../shared, or the built-in torus where it is absent.
+Every row is measured in this one run (median of the warm calls, compile excluded; the cost
+table's rows interleaved, one call of each per round), on the teapot (pot4.cam.p, Phong)
+from ../shared, or the built-in torus where it is absent.
 "render()" rows time the eager entry point, which counts pairs and covered pixels first and
 shades compact fragments; "jit" rows time one compiled program. "peak MB" is XLA's memory
 analysis of the compiled program: arguments + outputs + temporary buffers (the CPU has no
@@ -25,7 +26,7 @@ import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
 import diffgz  # noqa: E402
-from _common import machine, teapot_scene, timed  # noqa: E402
+from _common import machine, teapot_scene, timed, timed_side_by_side  # noqa: E402
 from diffgz.raster import default_capacity  # noqa: E402
 from diffgz.render import _select_soft, _soft_rows, resolve_capacity  # noqa: E402
 from diffgz.scene import material  # noqa: E402
@@ -113,9 +114,9 @@ def cost_table(size, repeats):
         ("re-shade fixed soft raster, no Ks", reshade, (soft_frags, no_spec), jitted),
         ("re-shade fixed soft raster + grad, no Ks", reshade_grad, (soft_frags, no_spec), jitted),
     ]
+    calls = [(fn if is_eager else eqx.filter_jit(fn), args) for _, fn, args, is_eager in rows]
     results = []
-    for label, fn, args, is_eager in rows:
-        compile_s, warm_s = timed(fn if is_eager else eqx.filter_jit(fn), *args, repeats=repeats)
+    for (label, fn, args, is_eager), (compile_s, warm_s) in zip(rows, timed_side_by_side(calls, repeats)):
         mb = float("nan") if is_eager else peak_mb(fn, *args)
         results.append((label, compile_s, warm_s * 1e3, mb))
     # Peak memory of the compiled differentiable part of render + vertex gradient.
