@@ -20,14 +20,24 @@ def interpolate(attributes: Float[Array, "t 3 c"], fragments: Fragments) -> Floa
 
     Fragments with no triangle (tri == T) get 0 (their barycentrics are 0).
     """
-    T = attributes.shape[0]
-    per_vertex = materialized(attributes)[jnp.minimum(fragments.tri, T - 1)]  # (H, W, K, 3, C)
-    a0, a1, a2 = per_vertex[..., 0, :], per_vertex[..., 1, :], per_vertex[..., 2, :]
-    b = fragments.bary
-    # a0 + b1 (a1 - a0) + b2 (a2 - a0): the same plane (the b_k sum to 1), rounded more
-    # kindly; written out, since a contraction over the vertex axis fuses badly on the CPU.
-    delta = b[..., 1:2] * (a1 - a0) + b[..., 2:3] * (a2 - a0)
-    return jnp.where(fragments.tri[..., None] < T, a0 + delta, 0)
+    return jnp.stack(interpolate_channels(attributes, fragments), axis=-1)
+
+
+def interpolate_channels(attributes: Float[Array, "t 3 c"], fragments: Fragments) -> list:
+    """``interpolate``, one (H, W, K) array per channel (the layout gradients run fast on)."""
+    T, _, C = attributes.shape
+    # One row of the three vertices' values per fragment (a gather whose gradient is one
+    # scatter of rows), then each channel on its own.
+    rows = materialized(attributes).reshape(T, 3 * C)[jnp.minimum(fragments.tri, T - 1)]
+    b1, b2 = fragments.bary[..., 1], fragments.bary[..., 2]
+    drawn = fragments.tri < T
+    channels = []
+    for c in range(C):
+        a0, a1, a2 = rows[..., c], rows[..., C + c], rows[..., 2 * C + c]
+        # a0 + b1 (a1 - a0) + b2 (a2 - a0): the same plane (the b_k sum to 1), rounded more
+        # kindly than sum_k b_k a_k.
+        channels.append(jnp.where(drawn, a0 + (b1 * (a1 - a0) + b2 * (a2 - a0)), 0))
+    return channels
 
 
 def per_triangle(values: Float[Array, "t c"], fragments: Fragments) -> Float[Array, "h w k c"]:

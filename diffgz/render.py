@@ -15,7 +15,7 @@ from . import camera as cam
 from .compose import compose
 from .display import background_color, ctoi
 from .errors import DiffgzError
-from .interpolate import interpolate, per_triangle
+from .interpolate import interpolate, interpolate_channels, per_triangle
 from .raster import (
     DEFAULT_TILE,
     Fragments,
@@ -233,7 +233,7 @@ def shade(fragments: Fragments, scene: Scene) -> jax.Array:
         fragment_colors = interpolate(shade_vertices(N, *light), fragments)
     else:
         # Materialised: XLA would redo the gather and normalisation in every light and channel.
-        N_pixel = materialized(renormalize(interpolate(N, fragments)))
+        N_pixel = materialized(jnp.stack(renormalize(interpolate_channels(N, fragments)), axis=-1))
         fragment_colors = shade_vertices(N_pixel, *light)
     return compose(fragment_colors, fragments, background_color(scene.background, scene.dtype))
 

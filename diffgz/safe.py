@@ -24,10 +24,23 @@ def safe_normalize(v, axis=-1):
     A zero-length normal has no direction: it shades as a surface that faces neither the
     light nor the eye (the sign rule then drops every light), never as NaN.
     """
+    if axis in (-1, v.ndim - 1) and v.shape[-1] == 3:
+        return jnp.stack(safe_normalize_components([v[..., 0], v[..., 1], v[..., 2]]), axis=-1)
     sq = _sum_squares(v, axis=axis, keepdims=True)
     positive = sq > 0
     inv = jnp.where(positive, 1 / jnp.sqrt(jnp.where(positive, sq, 1)), 0)
     return v * inv
+
+
+def safe_normalize_components(xyz):
+    """``safe_normalize`` of a 3-vector given as its three components (arrays of one
+    shape), returned the same way: in gradients, XLA's CPU code runs several times faster
+    on separate components than on a trailing axis of 3."""
+    x, y, z = xyz
+    sq = x * x + y * y + z * z
+    positive = sq > 0
+    inv = jnp.where(positive, 1 / jnp.sqrt(jnp.where(positive, sq, 1)), 0)
+    return [x * inv, y * inv, z * inv]
 
 
 @jax.custom_jvp
