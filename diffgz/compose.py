@@ -24,7 +24,10 @@ def compose(
     """
     H, W = fragments.image_shape or fragments.background.shape
     if fragments.slots:  # one row per occupied slot: add each into its pixel
-        delta = fragments.weight[..., None] * (colors - background)
+        # Channel by channel: the weight's gradient is then a sum of three products, not a
+        # reduction over a trailing axis of 3 (slow on the CPU).
+        w = fragments.weight
+        delta = jnp.stack([w * (colors[..., c] - background[c]) for c in range(3)], axis=-1)
         image = jnp.broadcast_to(background, (H * W, 3)).astype(delta.dtype)
         return image.at[fragments.pixel].add(delta[:, 0, :], mode="drop").reshape(H, W, 3)
     weighted = jnp.sum(fragments.weight[..., None] * colors, axis=-2)

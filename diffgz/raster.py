@@ -20,7 +20,7 @@ import jax.numpy as jnp
 from jaxtyping import Array, Float, Int
 
 from . import soft
-from .safe import materialized
+from .safe import materialized, materialized_gradient
 
 DEFAULT_TILE = 4
 
@@ -435,6 +435,8 @@ def soft_fragments(screen, selection: SoftSelection, sigma, gamma, rows=None) ->
         py, px = rows // width, rows % width
     t = jnp.minimum(tri, T - 1)
     setup = soft.triangles(*([col[t] for col in _vertices(screen[..., c])] for c in range(3)))
+    # The gradient of every set-up field once into memory (``safe.materialized_gradient``).
+    setup = materialized_gradient(setup)
     d, bary, z, ok = soft.soft_terms(setup, px.astype(dtype), py.astype(dtype))
     reach = jax.lax.stop_gradient(soft.CUTOFF * sigma)
     valid = (tri < T) & selection.valid_tri[t] & ok & (d > -reach)

@@ -105,3 +105,33 @@ def materialized(values):
         )
 
     return jax.lax.cond(first == first, lambda v: v, poisoned, values)
+
+
+def materialized_gradient(values):
+    """``values`` (a pytree) unchanged, but the derivatives flowing through them, forward
+    or backward, are computed once into memory.
+
+    The counterpart of ``materialized`` for gradients: XLA on the CPU would fuse the whole
+    backward pass of what reads ``values`` into each of the fusions that produce their
+    cotangents, and redo it in every one (soft fragments' vertex gradient: six times, 12 ms
+    instead of 7 at 256 x 256). The values themselves stay free to fuse. A custom JVP, so
+    that forward mode (LM's Jacobians) works too; the tangents pass through a conditional,
+    whose predicate is false only when the first floating value is NaN (then they are 0).
+    """
+    leaves, treedef = jax.tree_util.tree_flatten(values)
+    floating = [i for i, a in enumerate(leaves) if jnp.issubdtype(a.dtype, jnp.floating)]
+    for i, a in zip(floating, _tangent_barrier([leaves[i] for i in floating])):
+        leaves[i] = a
+    return jax.tree_util.tree_unflatten(treedef, leaves)
+
+
+@jax.custom_jvp
+def _tangent_barrier(values):
+    return values
+
+
+@_tangent_barrier.defjvp
+def _tangent_barrier_jvp(primals, tangents):
+    (values,), (dots,) = primals, tangents
+    first = values[0].reshape(-1)[0]
+    return values, jax.lax.cond(first == first, lambda v: v, lambda v: [a * 0 for a in v], dots)

@@ -11,7 +11,7 @@ from __future__ import annotations
 import jax.numpy as jnp
 from jaxtyping import Array, Float
 
-from .safe import materialized, safe_normalize, safe_normalize_components, safe_pow
+from .safe import materialized, materialized_gradient, safe_normalize, safe_normalize_components, safe_pow
 
 EYE = (0.0, 0.0, -1.0)
 
@@ -39,7 +39,9 @@ def lighting(
     R.E = 0 the power's own derivative is 0 (``safe_pow``), so the highlight's gradient is 0
     there. A saturated pixel (C >= 1) passes no gradient to anything that shades it.
     """
-    Nx, Ny, Nz = N[..., 0], N[..., 1], N[..., 2]
+    # The components' gradients once into memory: XLA would redo this function's backward
+    # pass in each of them (safe.materialized_gradient).
+    Nx, Ny, Nz = materialized_gradient([N[..., 0], N[..., 1], N[..., 2]])
     NE = -Nz  # N.E with E = (0, 0, -1)
     # One light at a time, summed in order as the course's loop does (L is static, at most
     # 10), and one colour channel at a time: written out rather than as contractions or

@@ -167,6 +167,25 @@ def test_zero_to_the_zero_is_one():
     assert np.isfinite(float(v)) and np.isfinite(float(gs)) and float(gs) < 0
 
 
+def test_materialized_and_materialized_gradient_change_no_value_or_derivative():
+    """safe.materialized / materialized_gradient only decide what XLA keeps in memory: values,
+    reverse- and forward-mode derivatives are those of the plain function; NaN stays NaN."""
+    from diffgz.safe import materialized, materialized_gradient
+
+    def f(x, barrier):
+        a, b, flag = barrier((jnp.sin(x), x * x, x > 0))
+        return jnp.sum(jnp.where(flag, a * b, b))
+
+    x = jnp.linspace(-1.0, 2.0, 7)
+    plain = lambda x: f(x, lambda v: v)  # noqa: E731
+    for barrier in (materialized, materialized_gradient):
+        g = lambda x: f(x, barrier)  # noqa: E731
+        assert float(g(x)) == float(plain(x))
+        np.testing.assert_allclose(np.asarray(jax.grad(g)(x)), np.asarray(jax.grad(plain)(x)), rtol=1e-6)
+        np.testing.assert_allclose(np.asarray(jax.jacfwd(g)(x)), np.asarray(jax.jacfwd(plain)(x)), rtol=1e-6)
+        assert np.isnan(float(jax.jit(g)(x.at[0].set(jnp.nan))))
+
+
 @pytest.mark.slow
 def test_stiff_fits_converge_or_stop_cleanly():
     fits = {f.name: f for f in stability.stiff_fits()}
