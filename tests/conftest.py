@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -12,6 +13,16 @@ ROOT = Path(__file__).resolve().parents[1]
 SHARED = ROOT.parent / "shared"
 HW4 = SHARED / "hw4"
 SCENES = SHARED / "scenes"
+
+
+@pytest.fixture(autouse=True, scope="module")
+def _fresh_jax_caches():
+    """Each test module leaves JAX's caches empty behind it. A whole-suite process would
+    otherwise keep every program it compiled, and their memory mappings add up towards the
+    kernel's per-process limit (vm.max_map_count, 65530 here): test_soft alone reaches 30k,
+    and without this the suite crashed inside XLA's compiler in test_stability."""
+    yield
+    jax.clear_caches()
 
 
 def require_shared():
