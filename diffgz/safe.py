@@ -10,12 +10,10 @@ def _tiny(dtype):
     return jnp.finfo(dtype).tiny
 
 
-def _sum_squares(v, axis=-1, keepdims=False):
-    # A trailing axis of 3 written out: XLA's CPU reduction over it is slow (in gradients too).
-    if axis in (-1, v.ndim - 1) and v.shape[-1] == 3:
-        sq = v[..., 0] * v[..., 0] + v[..., 1] * v[..., 1] + v[..., 2] * v[..., 2]
-        return sq[..., None] if keepdims else sq
-    return jnp.sum(v * v, axis=axis, keepdims=keepdims)
+def _inverse_length(sq):
+    """1 / sqrt(sq), and 0 (with zero gradient) where sq = 0."""
+    positive = sq > 0
+    return jnp.where(positive, 1 / jnp.sqrt(jnp.where(positive, sq, 1)), 0)
 
 
 def safe_normalize(v, axis=-1):
@@ -26,20 +24,16 @@ def safe_normalize(v, axis=-1):
     """
     if axis in (-1, v.ndim - 1) and v.shape[-1] == 3:
         return jnp.stack(safe_normalize_components([v[..., 0], v[..., 1], v[..., 2]]), axis=-1)
-    sq = _sum_squares(v, axis=axis, keepdims=True)
-    positive = sq > 0
-    inv = jnp.where(positive, 1 / jnp.sqrt(jnp.where(positive, sq, 1)), 0)
-    return v * inv
+    return v * _inverse_length(jnp.sum(v * v, axis=axis, keepdims=True))
 
 
 def safe_normalize_components(xyz):
     """``safe_normalize`` of a 3-vector given as its three components (arrays of one
-    shape), returned the same way: in gradients, XLA's CPU code runs several times faster
-    on separate components than on a trailing axis of 3."""
+    shape), returned the same way. Written out rather than as a reduction over a trailing
+    axis of 3, which is slow on the CPU; in gradients, separate components run several
+    times faster still."""
     x, y, z = xyz
-    sq = x * x + y * y + z * z
-    positive = sq > 0
-    inv = jnp.where(positive, 1 / jnp.sqrt(jnp.where(positive, sq, 1)), 0)
+    inv = _inverse_length(x * x + y * y + z * z)
     return [x * inv, y * inv, z * inv]
 
 

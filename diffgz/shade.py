@@ -11,7 +11,7 @@ from __future__ import annotations
 import jax.numpy as jnp
 from jaxtyping import Array, Float
 
-from .safe import materialized, materialized_gradient, safe_normalize, safe_normalize_components, safe_pow
+from .safe import materialized, materialized_gradient, safe_normalize_components, safe_pow
 
 EYE = (0.0, 0.0, -1.0)
 
@@ -90,8 +90,6 @@ def shade_vertices(normals_image, material, lights, ambient):
 
 
 def renormalize(N):
-    """Phong: interpolated normals are re-normalised at every pixel before shading. N: an
-    array (..., 3), or a list of its three components (returned as such)."""
-    if isinstance(N, (list, tuple)):
-        return safe_normalize_components(N)
-    return safe_normalize(N)
+    """Phong: interpolated normals are re-normalised at every pixel before shading. N: the
+    three components (arrays of one shape), returned as such."""
+    return safe_normalize_components(N)
