@@ -24,15 +24,7 @@ def timed(fn, *args, repeats=20):
     The first call includes compilation. The machines are shared and noisy: compare rows
     measured in one run, and rerun for a second opinion.
     """
-    t0 = time.perf_counter()
-    jax.block_until_ready(fn(*args))
-    first = time.perf_counter() - t0
-    times = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        jax.block_until_ready(fn(*args))
-        times.append(time.perf_counter() - t0)
-    return first, float(np.median(times))
+    return timed_side_by_side([(fn, args)], repeats)[0]
 
 
 def timed_side_by_side(calls, repeats=20):
