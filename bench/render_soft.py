@@ -6,10 +6,9 @@
 Every row is measured in this one run (median of the warm calls, compile excluded; the cost
 table's rows interleaved, one call of each per round), on the teapot (pot4.cam.p, Phong)
 from ../shared, or the built-in torus where it is absent.
-"render()" rows time the eager entry point, which counts pairs and covered pixels first and
-shades compact fragments; "jit" rows time one compiled program. "peak MB" is XLA's memory
-analysis of the compiled program: arguments + outputs + temporary buffers (the CPU has no
-allocator statistics); "nan" where a row is several programs.
+Every row is one compiled program (``render`` is one already); "re-shade" rows shade a fixed
+raster listed by ``diffgz.compact``. "peak MB" is XLA's memory analysis of the compiled
+program: arguments + outputs + temporary buffers (the CPU has no allocator statistics).
 """
 
 from __future__ import annotations
@@ -27,10 +26,7 @@ import numpy as np  # noqa: E402
 
 import diffgz  # noqa: E402
 from _common import machine, teapot_scene, timed, timed_side_by_side  # noqa: E402
-from diffgz.raster import default_capacity  # noqa: E402
-from diffgz.render import _select_soft, _soft_rows, resolve_capacity  # noqa: E402
 from diffgz.scene import material  # noqa: E402
-from diffgz.soft import CUTOFF  # noqa: E402
 
 SIGMA, GAMMA, K = 0.5, 0.01, 4
 
@@ -56,38 +52,20 @@ def with_shading(s, p):
 def cost_table(size, repeats):
     scene, name = teapot_scene("normals", size)
     no_spec = eqx.tree_at(lambda s: s.material, scene, material(scene.material.ka, scene.material.kd, [0, 0, 0], 32.0))
-    hard_cap = resolve_capacity(scene)
-    soft_cap = resolve_capacity(scene, grow=SIGMA * CUTOFF)
-    soft = dict(sigma=SIGMA, gamma=GAMMA, K=K, capacity=soft_cap)
+    soft = dict(sigma=SIGMA, gamma=GAMMA, K=K)
 
     def hard_render(s):
-        return diffgz.render(s, capacity=hard_cap)
+        return diffgz.render(s)
 
     def soft_render(s):
         return diffgz.render(s, "soft", **soft)
 
-    # Gradients: the raster's choice of fragments (ids) has no gradient, so it is made
-    # eagerly, and the differentiable rest (fragment weights from the geometry, shading)
-    # runs compiled: the gradient of the whole render.
-    shade_grad = eqx.filter_jit(
-        lambda f, s: eqx.filter_grad(lambda p: jnp.sum(diffgz.shade(f, with_shading(s, p)) ** 2))(shading_leaves(s))
-    )
-
     def soft_grad_shading(s):
-        return shade_grad(diffgz.rasterize(s, "soft", **soft), s)
-
-    @eqx.filter_jit
-    def rows_grad(s, selection, n_rows, n_slots):
-        def loss(v):
-            moved = eqx.tree_at(lambda q: q.mesh.positions, s, v)
-            f, _ = _soft_rows(moved, selection, n_rows, soft_cap, True, sigma, gamma, n_slots)
-            return jnp.sum(diffgz.shade(f, moved) ** 2)
-
-        return jax.grad(loss)(s.mesh.positions)
+        return eqx.filter_grad(lambda p: jnp.sum(soft_render(with_shading(s, p)) ** 2))(shading_leaves(s))
 
     def soft_grad_vertices(s):
-        selection, n_used, n_slots = _select_soft(s, 4, soft_cap, sigma, K)
-        return rows_grad(s, selection, default_capacity(int(n_used)), default_capacity(int(n_slots)))
+        loss = lambda v: jnp.sum(soft_render(eqx.tree_at(lambda q: q.mesh.positions, s, v)) ** 2)  # noqa: E731
+        return jax.grad(loss)(s.mesh.positions)
 
     def reshade(f, s):
         return diffgz.shade(f, s)
@@ -95,35 +73,26 @@ def cost_table(size, repeats):
     def reshade_grad(f, s):
         return eqx.filter_grad(lambda p: jnp.sum(diffgz.shade(f, with_shading(s, p)) ** 2))(shading_leaves(s))
 
-    sigma, gamma = jnp.float32(SIGMA), jnp.float32(GAMMA)
-    hard_frags = diffgz.rasterize(scene, capacity=hard_cap)
-    soft_frags = diffgz.rasterize(scene, "soft", **soft)
-    eager, jitted = True, False
+    hard_frags = diffgz.compact(diffgz.rasterize(scene))
+    soft_frags = diffgz.compact(diffgz.rasterize(scene, "soft", **soft))
     rows = [
-        ("hard render()", hard_render, (scene,), eager),
-        ("hard render(), no Ks", hard_render, (no_spec,), eager),
-        ("soft render()", soft_render, (scene,), eager),
-        ("soft render(), no Ks", soft_render, (no_spec,), eager),
-        ("soft render + grad(material, lights)", soft_grad_shading, (scene,), eager),
-        ("soft render + grad(vertices)", soft_grad_vertices, (scene,), eager),
-        ("jit soft render (dense fragments)", soft_render, (scene,), jitted),
-        ("re-shade fixed hard raster", reshade, (hard_frags, scene), jitted),
-        ("re-shade fixed hard raster + grad", reshade_grad, (hard_frags, scene), jitted),
-        ("re-shade fixed soft raster", reshade, (soft_frags, scene), jitted),
-        ("re-shade fixed soft raster + grad", reshade_grad, (soft_frags, scene), jitted),
-        ("re-shade fixed soft raster, no Ks", reshade, (soft_frags, no_spec), jitted),
-        ("re-shade fixed soft raster + grad, no Ks", reshade_grad, (soft_frags, no_spec), jitted),
+        ("hard render()", hard_render, (scene,)),
+        ("hard render(), no Ks", hard_render, (no_spec,)),
+        ("soft render()", soft_render, (scene,)),
+        ("soft render(), no Ks", soft_render, (no_spec,)),
+        ("soft render + grad(material, lights)", soft_grad_shading, (scene,)),
+        ("soft render + grad(vertices)", soft_grad_vertices, (scene,)),
+        ("re-shade fixed hard raster", reshade, (hard_frags, scene)),
+        ("re-shade fixed hard raster + grad", reshade_grad, (hard_frags, scene)),
+        ("re-shade fixed soft raster", reshade, (soft_frags, scene)),
+        ("re-shade fixed soft raster + grad", reshade_grad, (soft_frags, scene)),
+        ("re-shade fixed soft raster, no Ks", reshade, (soft_frags, no_spec)),
+        ("re-shade fixed soft raster + grad, no Ks", reshade_grad, (soft_frags, no_spec)),
     ]
-    calls = [(fn if is_eager else eqx.filter_jit(fn), args) for _, fn, args, is_eager in rows]
+    calls = [(eqx.filter_jit(fn), args) for _, fn, args in rows]
     results = []
-    for (label, fn, args, is_eager), (compile_s, warm_s) in zip(rows, timed_side_by_side(calls, repeats)):
-        mb = float("nan") if is_eager else peak_mb(fn, *args)
-        results.append((label, compile_s, warm_s * 1e3, mb))
-    # Peak memory of the compiled differentiable part of render + vertex gradient.
-    selection, n_used, n_slots = _select_soft(scene, 4, soft_cap, sigma, K)
-    rows, slots = default_capacity(int(n_used)), default_capacity(int(n_slots))
-    mb = peak_mb(lambda s, sel: rows_grad(s, sel, rows, slots), scene, selection)
-    results[5] = results[5][:3] + (mb,)
+    for (label, fn, args), (compile_s, warm_s) in zip(rows, timed_side_by_side(calls, repeats)):
+        results.append((label, compile_s, warm_s * 1e3, peak_mb(fn, *args)))
     return name, results
 
 
@@ -133,10 +102,9 @@ def error_table(repeats):
     hard = np.asarray(diffgz.render(scene))
     rows = []
     for sigma, k in [(s, K) for s in (2.0, 1.0, 0.5, 0.2, 0.1, 0.03, 0.01)] + [(SIGMA, k) for k in (1, 2, 8)]:
-        cap = resolve_capacity(scene, grow=sigma * CUTOFF)
 
-        def fn(s, sg=sigma, kk=k, c=cap):
-            return diffgz.render(s, "soft", sigma=sg, gamma=1e-4, K=kk, capacity=c)
+        def fn(s, sg=sigma, kk=k):
+            return diffgz.render(s, "soft", sigma=sg, gamma=1e-4, K=kk)
 
         _, warm = timed(fn, scene, repeats=repeats)
         err = np.abs(np.asarray(fn(scene)) - hard)

@@ -30,8 +30,12 @@ def compose(
         delta = jnp.stack([w * (colors[..., c] - background[c]) for c in range(3)], axis=-1)
         image = jnp.broadcast_to(background, (H * W, 3)).astype(delta.dtype)
         return image.at[fragments.pixel].add(delta[:, 0, :], mode="drop").reshape(H, W, 3)
-    weighted = jnp.sum(fragments.weight[..., None] * colors, axis=-2)
-    pixels = weighted + fragments.background[..., None] * background
+    # The K terms added in order, written out: a reduction's rounding would depend on how
+    # XLA fuses it (under grad, differently), and the image must not.
+    w = fragments.weight
+    pixels = fragments.background[..., None] * background
+    for k in range(w.shape[-1]):
+        pixels = pixels + w[..., k, None] * colors[..., k, :]
     if fragments.pixel is None:
         return pixels
     image = jnp.broadcast_to(background, (H * W, 3)).astype(pixels.dtype)

@@ -80,3 +80,61 @@ def default_scene(width=256, height=256, interp="normals", dtype=jnp.float32) ->
     positions, normals = torus()
     mesh = Mesh(jnp.asarray(positions, dtype), jnp.asarray(normals, dtype))
     return application4_scene(mesh, width, height, interp, dtype)
+
+
+def uv_sphere(n_lat=16, n_lon=32, radius=1.0):
+    """A UV sphere at the origin: positions and unit normals, (T, 3, 3) float64 each.
+
+    Vertex (i, j) at theta = pi i / n_lat, phi = 2 pi j / n_lon is (sin theta sin phi,
+    cos theta, sin theta cos phi); quad (i, j) gives triangles (a, c, b) (not at the north
+    pole) and (b, c, d) (not at the south pole), with a = (i, j), b = (i, j + 1),
+    c = (i + 1, j), d = (i + 1, j + 1): 2 n_lon (n_lat - 1) triangles, the poles'
+    degenerate ones left out. Normals are the unit positions.
+    """
+    theta = np.pi * np.arange(n_lat + 1) / n_lat
+    phi = 2 * np.pi * np.arange(n_lon + 1) / n_lon
+    T, P = np.meshgrid(theta, phi, indexing="ij")
+    unit = np.stack([np.sin(T) * np.sin(P), np.cos(T), np.sin(T) * np.cos(P)], -1)
+    i, j = np.meshgrid(np.arange(n_lat), np.arange(n_lon), indexing="ij")
+    a, b, c, d = (i, j), (i, j + 1), (i + 1, j), (i + 1, j + 1)
+    pair = np.stack([np.stack([unit[a], unit[c], unit[b]], axis=2),
+                     np.stack([unit[b], unit[c], unit[d]], axis=2)], axis=2)  # (lat, lon, 2, 3, 3)
+    keep = np.stack([i > 0, i < n_lat - 1], axis=2)  # quad by quad, (a, c, b) first
+    normals = pair[keep]
+    return radius * normals, normals
+
+
+# The peers' benchmark scene (../shared/bench/PEERS.md): lights in world space, towards the
+# light, and their colours.
+PEERS_LIGHTS = (
+    ((1.0, 1.0, 1.0), (0.8, 0.8, 0.8)),
+    ((-1.0, 0.5, 0.5), (0.4, 0.3, 0.3)),
+    ((0.0, -1.0, 0.3), (0.2, 0.3, 0.4)),
+)
+
+
+def sphere_scene(n_lat=16, n_lon=32, width=256, height=256, dtype=jnp.float32) -> Scene:
+    """The peers' benchmark scene: a UV sphere (``uv_sphere``; 16 x 32 is "1k", 960
+    triangles, 50 x 100 is "10k", 9,800) seen from (0, 0, 3), Phong, three lights, black
+    background. HW4's centre of projection sits 1 / tan(fov / 2) behind the camera, so the
+    peers' 45-degree pinhole is matched by the silhouette it gives: FOV 6.60 degrees."""
+    from .camera import Xiw
+
+    positions, normals = uv_sphere(n_lat, n_lon)
+    f = lambda v: jnp.asarray(v, dtype)  # noqa: E731
+    camera = Camera(f([0, 0, 3]), f([0, 0, 0]), f([0, 1, 0]), f(6.60))
+    to_image = np.asarray(Xiw(camera.position, camera.lookat, camera.worldup))[:3, :3]
+    dirs = np.array([d for d, _ in PEERS_LIGHTS]) @ to_image.T
+    dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
+    return Scene(
+        mesh=Mesh(f(positions), f(normals)),
+        matrices=jnp.zeros((0, 4, 4), dtype),
+        camera=camera,
+        lights=Lights(f(dirs), f([c for _, c in PEERS_LIGHTS])),
+        ambient=f([1.0, 1.0, 1.0]),
+        material=material((0.1,) * 3, (0.7,) * 3, (0.3,) * 3, 32.0, dtype=dtype),
+        width=width,
+        height=height,
+        interp="normals",
+        background=(0, 0, 0),
+    )

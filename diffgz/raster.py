@@ -7,12 +7,18 @@ keeps a fragment when its z is strictly less, so on equal z the earlier triangle
 
 Cost grows with what is on screen, not with pixels x triangles: each triangle is binned
 into the square tiles its pixel bounding box touches, and only those (triangle, tile)
-pairs are evaluated. The pairs live in a static-size list (``capacity``) so that shapes
-stay fixed under jit; pairs past the capacity are counted in ``Fragments.overflow``, never
-dropped silently (``render`` raises on overflow).
+pairs are evaluated. Their number depends on the scene's numbers, so the pairs are never
+listed: ``Bins`` keeps each triangle's tile range and the running count, and the pairs are
+visited in chunks of a static size (``chunk_size``, from the shapes alone) by a loop whose
+trip count is traced. Nothing is sized from a count, nothing overflows, and the working set
+is the image plus one chunk, whatever the scene. Which triangle (or which K candidates) a
+pixel keeps is discrete and needs no gradient; the fragments' barycentrics, depths and
+weights are then evaluated differentiably from the triangle ids, as nvdiffrast does.
 """
 
 from __future__ import annotations
+
+from typing import NamedTuple
 
 import equinox as eqx
 import jax
@@ -28,16 +34,21 @@ DEFAULT_TILE = 4
 class Fragments(eqx.Module):
     """What rasterization hands to shading: K candidate fragments per pixel.
 
-    tri:        (H, W, K) int32 triangle index; T (one past the last) where there is none.
-    weight:     (H, W, K) how much each fragment contributes to the pixel (hard: 0 or 1).
-    bary:       (H, W, K, 3) screen-space barycentrics: the plane-equation interpolation
-                weights of the triangle's three vertices at the pixel centre.
-    depth:      (H, W, K) normalised screen z of the fragment, in [0, 1).
-    background: (H, W) weight of the background colour (hard: 1 where nothing is drawn).
-    overflow:   () int32 number of (triangle, tile) pairs that did not fit the capacity.
-    truncated:  () int32 number of pixels that had more than K candidate fragments, of which
-                only the K of largest ``soft.selection_key`` were kept (soft mode; 0 in
-                hard mode).
+    tri:         (H, W, K) int32 triangle index; n_triangles (one past the last) where there
+                 is none.
+    weight:      (H, W, K) how much each fragment contributes to the pixel (hard: 0 or 1).
+    bary:        (H, W, K, 3) screen-space barycentrics: the plane-equation interpolation
+                 weights of the triangle's three vertices at the pixel centre.
+    depth:       (H, W, K) normalised screen z of the fragment, in [0, 1).
+    background:  (H, W) weight of the background colour (hard: 1 where nothing is drawn).
+    truncated:   () int32 number of pixels that had more than K candidate fragments, of
+                 which only the K of largest ``soft.selection_key`` were kept (soft mode; 0
+                 in hard mode).
+    n_triangles: static, the scene's triangle count T.
+
+    ``rasterize`` always returns this dense layout, under jit or not. ``compact`` lists the
+    same fragments as rows for the pixels that have any (``pixel`` and ``image_shape`` set;
+    ``slots`` for one row per occupied soft slot), an explicit step for re-shading.
     """
 
     tri: Int[Array, "h w k"]
@@ -45,8 +56,8 @@ class Fragments(eqx.Module):
     bary: Float[Array, "h w k 3"]
     depth: Float[Array, "h w k"]
     background: Float[Array, "h w"]
-    overflow: Int[Array, ""]
     truncated: Int[Array, ""]
+    n_triangles: int = eqx.field(static=True)
     pixel: Int[Array, "f"] | None = None
     image_shape: tuple | None = eqx.field(static=True, default=None)
     slots: bool = eqx.field(static=True, default=False)
@@ -60,92 +71,84 @@ def _take_rows(flat, index, fill):
     return jnp.where(pad, fill, rows)
 
 
-def to_slots(fragments: Fragments, size: int) -> Fragments:
-    """Compact fragments (F, K) as one row per occupied slot (size, 1), ``slots=True``.
-
-    A soft pixel keeps K candidates but often fills fewer; shading the occupied slots only
-    costs what is there. Each row's ``pixel`` may repeat; composition adds the rows into
-    their pixels as C_bg + sum_k w_k (C_k - C_bg) (equal to the row form, since the weights
-    and the background weight sum to 1), so the background weight is implied.
-    """
-    F, K = fragments.tri.shape
-    T = jnp.max(fragments.tri)  # empty slots hold T, the largest id present
-    occupied = (fragments.weight > 0).reshape(-1)
-    (index,) = jnp.nonzero(occupied, size=size, fill_value=F * K)
-
-    def take(a, fill):
-        return _take_rows(a.reshape(F * K, 1, *a.shape[2:]), index, fill)
-
-    n_pix = fragments.image_shape[0] * fragments.image_shape[1]
-    out = Fragments(
-        tri=take(fragments.tri, T),
-        weight=take(fragments.weight, 0),
-        bary=take(fragments.bary, 0),
-        depth=take(fragments.depth, 1),
-        background=jnp.zeros(size, fragments.weight.dtype),
-        overflow=fragments.overflow,
-        truncated=fragments.truncated,
-        pixel=_take_rows(jnp.repeat(fragments.pixel, K), index, n_pix).astype(jnp.int32),
-        image_shape=fragments.image_shape,
-        slots=True,
-    )
-    return eqx.error_if(out, jnp.sum(occupied) > size, f"diffgz: more occupied slots than {size}")
-
-
 def compact(fragments: Fragments, size: int | None = None) -> Fragments:
-    """The same fragments, listed for the pixels that have any (rows (F, K, ...)).
+    """The same fragments, listed as rows for the pixels that have any: re-shading then costs
+    what is on screen, not what the image holds (the teapot covers a quarter of its image).
 
-    Shading costs what is on screen, not what the image holds: the teapot covers a quarter
-    of its 256 x 256 image. ``pixel`` (F,) gives each row's flat pixel index (H * W for
-    padding rows, which weigh 0); ``shade`` scatters the rows into an image of
-    ``image_shape`` whose other pixels are the background. size: the static number of rows;
-    None counts them (concrete fragments only) and rounds up (``default_capacity``). Raises if
-    more pixels have fragments than ``size``. Compact a fixed raster once, then re-shade.
+    K = 1 (hard): one row (F, 1) per pixel with a fragment or a background weight below 1;
+    ``shade`` writes the rows into an image of the background. K > 1 (soft): one row (F, 1)
+    per occupied slot (weight > 0), ``slots=True``; composition adds the rows into their
+    pixels as C_bg + sum_k w_k (C_k - C_bg), equal to the dense form since the weights and
+    the background weight sum to 1. ``pixel`` (F,) gives each row's flat pixel index (H * W
+    for padding rows, which weigh 0).
+
+    size: the static number of rows; None counts them (concrete fragments only) and rounds
+    up (``default_capacity``). Raises if there are more rows than ``size``. Compact a fixed
+    raster once, then re-shade it.
     """
     if fragments.pixel is not None:
         return fragments
     if size is None:
         if isinstance(fragments.weight, jax.core.Tracer):
             raise ValueError("compact() under jit needs a static size=")
-        size = default_capacity(int(_count_used(fragments)))
+        size = default_capacity(int(_count_rows(fragments)))
     return _compact(fragments, size)
 
 
-def _used_pixels(fragments: Fragments):
+def _rows_used(fragments: Fragments):
+    if fragments.tri.shape[-1] > 1:
+        return (fragments.weight > 0).reshape(-1)
     return (jnp.any(fragments.weight > 0, axis=-1) | (fragments.background < 1)).reshape(-1)
 
 
-@eqx.filter_jit
-def _count_used(fragments: Fragments):
-    return jnp.sum(_used_pixels(fragments))
+def count_rows(fragments: Fragments):
+    """The number of rows ``compact`` lists (pixels drawn, or soft slots occupied)."""
+    return jnp.sum(_rows_used(fragments))
+
+
+_count_rows = eqx.filter_jit(count_rows)
 
 
 @eqx.filter_jit
 def _compact(fragments: Fragments, size: int) -> Fragments:
-    H, W = fragments.background.shape
-    used = _used_pixels(fragments)
-    n_pix = H * W
-    (rows,) = jnp.nonzero(used, size=size, fill_value=n_pix)
+    used = jnp.sum(_rows_used(fragments))
+    return eqx.error_if(list_rows(fragments, size), used > size, f"diffgz: more rows than compact(size={size})")
+
+
+def list_rows(fragments: Fragments, size: int) -> Fragments:
+    """``compact``'s rows at a static size, unchecked: rows past ``size`` are left out (the
+    caller knows that there are at most ``size``: ``count_rows``)."""
+    H, W, K = fragments.tri.shape
+    used = _rows_used(fragments)
+    n_rows = used.shape[0]  # H * W pixels, or H * W * K slots
+    (index,) = jnp.nonzero(used, size=size, fill_value=n_rows)
 
     def take(a, fill):
-        return _take_rows(a.reshape(n_pix, *a.shape[2:]), rows, fill)
+        per_row = a.reshape(n_rows, 1, *a.shape[3:]) if K > 1 else a.reshape(n_rows, *a.shape[2:])
+        return _take_rows(per_row, index, fill)
 
-    out = Fragments(
-        tri=take(fragments.tri, jnp.max(fragments.tri)),
+    pixel = jnp.minimum(index // K, H * W)  # padding rows: H * W
+    return Fragments(
+        tri=take(fragments.tri, fragments.n_triangles),
         weight=take(fragments.weight, 0),
         bary=take(fragments.bary, 0),
         depth=take(fragments.depth, 1),
-        background=take(fragments.background, 1),
-        overflow=fragments.overflow,
+        background=jnp.zeros(size, fragments.weight.dtype) if K > 1 else take(fragments.background, 1),
         truncated=fragments.truncated,
-        pixel=rows.astype(jnp.int32),
+        n_triangles=fragments.n_triangles,
+        pixel=pixel.astype(jnp.int32),
         image_shape=(H, W),
+        slots=K > 1,
     )
-    return eqx.error_if(out, jnp.sum(used) > size, f"diffgz: more pixels with fragments than compact(size={size})")
 
 
-class _Setup(eqx.Module):
-    """Per-triangle rasterization set-up (all (T, ...))."""
+class Bins(eqx.Module):
+    """Per-triangle binning (all (T, ...) but ``total``): the implicit (triangle, tile) list.
+
+    Pair p belongs to the triangle whose cumulative tile count ``ends`` first exceeds p; its
+    tiles run row by row over ``tile_span`` from ``tile_lo``. Triangles that draw nothing
+    (behind the eye, zero area, off screen, not finite) have no tiles.
+    """
 
     x: Array  # (T, 3) screen x of the vertices
     y: Array
@@ -155,15 +158,19 @@ class _Setup(eqx.Module):
     tile_lo: Array  # (T, 2) first tile (tx, ty) of the pixel bounding box
     tile_span: Array  # (T, 2) number of tiles in x and y
     n_tiles: Array  # (T,) tiles touched (0 for invalid triangles)
+    ends: Array  # (T,) int32 cumulative sum of n_tiles
+    total: Array  # () int32 number of pairs
 
 
 # Edge k is opposite vertex k: it runs from vertex _A[k] to vertex _B[k].
 _A = (1, 2, 0)
 _B = (2, 0, 1)
+MAX_PAIRS = (1 << 31) - 1  # the pair count is an int32
 
 
-def _setup(screen, in_front, width, height, tile, grow=0.0) -> _Setup:
-    """grow: pixels by which the bounding boxes grow (soft coverage reaches outside)."""
+def bin_triangles(screen, in_front, width, height, tile=DEFAULT_TILE, grow=0.0) -> Bins:
+    """Bin triangles into tiles. grow: pixels by which the bounding boxes grow (soft
+    coverage reaches outside). Raises (at run time) if the pairs would pass MAX_PAIRS."""
     x, y, z = screen[..., 0], screen[..., 1], screen[..., 2]
     area2 = (x[:, 1] - x[:, 0]) * (y[:, 2] - y[:, 0]) - (x[:, 2] - x[:, 0]) * (y[:, 1] - y[:, 0])
     # Pixel centres that can be inside: ceil(min) .. floor(max), clipped to the image.
@@ -180,24 +187,44 @@ def _setup(screen, in_front, width, height, tile, grow=0.0) -> _Setup:
     tile_lo = (lo // tile).astype(jnp.int32)
     tile_span = (hi // tile).astype(jnp.int32) - tile_lo + 1
     n_tiles = jnp.where(valid, tile_span[:, 0] * tile_span[:, 1], 0)
-    return _Setup(x, y, z, area2, valid, tile_lo, tile_span, n_tiles)
+    ends = jnp.cumsum(n_tiles)
+    total = ends[-1] if ends.shape[0] else jnp.zeros((), jnp.int32)
+    # The count in floats too: an int32 sum past 2^31 would wrap silently.
+    total = eqx.error_if(
+        total,
+        jnp.sum(n_tiles.astype(jnp.float32)) > MAX_PAIRS,
+        f"diffgz: more than {MAX_PAIRS} (triangle, tile) pairs; render at a smaller size",
+    )
+    return Bins(x, y, z, area2, valid, tile_lo, tile_span, n_tiles, ends, total)
 
 
 def count_pairs(screen, in_front, width: int, height: int, tile: int = DEFAULT_TILE, grow=0.0):
     """Number of (triangle, tile) pairs the rasterizer will evaluate."""
-    return jnp.sum(_setup(screen, in_front, width, height, tile, grow).n_tiles)
+    return bin_triangles(screen, in_front, width, height, tile, grow).total
+
+
+MAX_CHUNK = 1 << 15  # pairs a loop step evaluates at most (x tile^2 pixels each)
+
+
+def chunk_size(n_triangles: int, width: int, height: int, tile: int = DEFAULT_TILE) -> int:
+    """Pairs per loop step: a static size from the shapes alone (never from a count), about
+    what an ordinary scene needs in one step (8 pairs a triangle, 4 a tile: the peers' 1k
+    sphere at 256 x 256, whose triangles are large on screen, needs 21 a triangle) and at
+    most MAX_CHUNK, so that the working set stays bounded whatever the scene."""
+    n_tiles = -(-width // tile) * -(-height // tile)
+    return min(MAX_CHUNK, default_capacity(8 * n_triangles + 4 * n_tiles))
 
 
 def default_capacity(n: int) -> int:
     """A static size for n items: the next of 256, 288, 320, ... 448, 512, 576, ... (a power
-    of two times 1 to 1.875 in eighths), so that similar scenes share one compiled program
+    of two times 1 to 1.875 in eighths), so that similar sizes share one compiled program
     while at most 1/8 of the size is padding."""
     n = max(256, int(n))
     step = 1 << max(0, n.bit_length() - 4)  # an eighth of the power of two below n
     return -(-n // step) * step
 
 
-def _edges(s: _Setup, tri, ox, oy):
+def _edges(s: Bins, tri, ox, oy):
     """Oriented edge functions of triangles ``tri`` relative to tile origins (ox, oy).
 
     Returns (A, B, E0): E(px, py) = E0 + A (px - ox) + B (py - oy), positive inside, for
@@ -218,21 +245,25 @@ def _edges(s: _Setup, tri, ox, oy):
     return A_c * orient, B_c * orient, E0_c * orient
 
 
-def _pairs(s: _Setup, capacity: int, tile: int):
-    """The (triangle, tile) pair list: triangle index, tile origin, live flag, overflow."""
-    ends = jnp.cumsum(s.n_tiles)
-    total = ends[-1]
-    p = jnp.arange(capacity, dtype=jnp.int32)
-    # Pair p belongs to the triangle whose cumulative tile count first exceeds p.
-    tri = jnp.minimum(jnp.searchsorted(ends, p, side="right"), s.x.shape[0] - 1)
+class Pairs(NamedTuple):
+    """One chunk of the pair list: triangle, tile origin (pixels) and whether it is a pair."""
+
+    tri: Array
+    ox: Array
+    oy: Array
+    live: Array
+
+
+def _chunk_pairs(s: Bins, start, chunk: int, tile: int) -> Pairs:
+    """Pairs start .. start + chunk - 1 (those past ``total`` are not live)."""
+    p = start + jnp.arange(chunk, dtype=jnp.int32)
+    tri = jnp.minimum(jnp.searchsorted(s.ends, p, side="right"), s.x.shape[0] - 1)
     tri = tri.astype(jnp.int32)
-    q = p - (ends[tri] - s.n_tiles[tri])
+    q = p - (s.ends[tri] - s.n_tiles[tri])
     span_x = s.tile_span[tri, 0]
     tx = s.tile_lo[tri, 0] + q % span_x
     ty = s.tile_lo[tri, 1] + q // span_x
-    live = p < total
-    overflow = jnp.maximum(total - capacity, 0).astype(jnp.int32)
-    return tri, tx * tile, ty * tile, live, overflow
+    return Pairs(tri, tx * tile, ty * tile, p < s.total)
 
 
 def _tile_pixels(tile: int, dtype):
@@ -242,56 +273,98 @@ def _tile_pixels(tile: int, dtype):
     return dx, dy, dx.astype(dtype), dy.astype(dtype)
 
 
-def select_top(pix, key, tri, n_pix: int, T: int, K: int, key_range=None):
+def select_top(fragments_of, n_chunks, n_pix: int, T: int, K: int, key_range=None, spare=False):
     """Per pixel, the K fragments with the largest key, best first: (n_pix, K) triangle ids.
 
-    pix: flat pixel index of each fragment (n_pix: dropped); key: its priority; tri: its
-    triangle. Ties go to the lower triangle index (the earlier triangle). Slots with no
-    fragment hold T.
+    fragments_of(i) gives chunk i's fragments (pix, key, tri), flat arrays of one static
+    size; pix == n_pix marks a non-fragment. Each (pixel, triangle) occurs at most once.
+    n_chunks may be traced. Ties go to the lower triangle index (the earlier triangle).
+    Slots with no fragment hold T. Each of the K rounds keeps, per pixel, the best fragment
+    below the previous round's, over every chunk: chunk 0 in straight-line code, evaluated
+    once for all rounds (most scenes need no other; XLA's CPU scatters run about half as
+    fast inside a loop), the others in a loop whose trip count is traced. spare: one more
+    round, returned as a (n_pix,) bool: the pixel had more than K fragments.
 
-    key_range: None for exact float keys: each round is one scatter-max of the key and one
-    scatter-min of the triangle among the fragments at that maximum (the hard z-buffer).
+    key_range: None for exact float keys: a round is two visits, a scatter-max of the key and
+    a scatter-min of the triangle among the fragments at that maximum (the hard z-buffer).
     (lo, hi): the keys of live fragments lie in [lo, hi], and they may be quantised: when
     the triangle ids leave at least 16 of an int32's 31 bits, each key becomes
     floor((key - lo) / (hi - lo) * (2^b - 1)) in the upper b bits and the triangle's rank
-    from the top in the lower bits, so that each round is one scatter-max (half the
-    scatters); keys closer than (hi - lo) / 2^b count as equal.
+    from the top in the lower bits, so that a round is one scatter-max; keys closer than
+    (hi - lo) / 2^b count as equal.
     """
-    pix, key, tri = pix.ravel(), key.ravel(), tri.ravel()
     tri_bits = max(1, int(T).bit_length())
     key_bits = 31 - tri_bits
-    if key_range is not None and key_bits >= 16:
-        return _select_top_packed(pix, key, tri, n_pix, T, K, key_range, tri_bits, key_bits)
-    low = -float("inf")
+    packed = key_range is not None and key_bits >= 16
+    if packed:
+        lo, hi = key_range
+        levels = (1 << key_bits) - 1
+        low_mask = (1 << tri_bits) - 1
+
+        def prepare(pix, key, tri):
+            q = jnp.floor((key - lo) * (levels / (hi - lo)))
+            q = jnp.clip(jnp.where(jnp.isfinite(q), q, 0), 0, levels).astype(jnp.int32)
+            # Larger is better in both parts: the key, then the lower triangle index.
+            return pix, jnp.where(pix < n_pix, (q << tri_bits) | (low_mask - tri), -1)
+
+    else:
+
+        def prepare(pix, key, tri):
+            return pix, key, tri
+
+    # Only what the rounds read is materialised: XLA would recompute it in every scatter.
+    def chunk(i):
+        return materialized(prepare(*fragments_of(i)))
+
+    first = chunk(0)
+
+    def over_chunks(body, init):
+        return jax.lax.fori_loop(1, n_chunks, lambda i, c: body(chunk(i), c), body(first, init))
+
     chosen = []
-    taken = jnp.zeros(pix.shape, bool)  # the fragment's triangle is already in its pixel's list
-    for k in range(K):  # K is static and small
-        candidate = (pix < n_pix) & ~taken
-        target = jnp.where(candidate, pix, n_pix)
-        best = jnp.full((n_pix,), low, key.dtype).at[target].max(jnp.where(candidate, key, low), mode="drop")
-        at_best = candidate & (key == best.at[target].get(mode="fill", fill_value=low))
-        winner = jnp.full((n_pix,), T, jnp.int32).at[jnp.where(at_best, pix, n_pix)].min(tri, mode="drop")
-        chosen.append(winner)
-        if k + 1 < K:
-            taken = taken | (tri == winner.at[pix].get(mode="fill", fill_value=T))
-    return jnp.stack(chosen, axis=-1)
+    if packed:
+        prev = None
+        for _ in range(K + 1 if spare else K):  # K is static and small
+
+            def best_below(frags, best, prev=prev):
+                pix, p = frags
+                if prev is not None:  # unique (pixel, triangle): exactly the winners drop
+                    p = jnp.where(p < prev.at[pix].get(mode="fill", fill_value=-1), p, -1)
+                return best.at[pix].max(p, mode="drop")
+
+            prev = over_chunks(best_below, jnp.full((n_pix,), -1, jnp.int32))
+            chosen.append(jnp.where(prev >= 0, low_mask - (prev & low_mask), T))
+    else:
+        prev_key = prev_tri = None
+        for _ in range(K + 1 if spare else K):
+
+            def below(frags, prev_key=prev_key, prev_tri=prev_tri):
+                pix, key, tri = frags
+                if prev_key is not None:  # (key, -tri) lexicographically below the last winner
+                    pk = prev_key.at[pix].get(mode="fill", fill_value=-jnp.inf)
+                    pt = prev_tri.at[pix].get(mode="fill", fill_value=T)
+                    pix = jnp.where((key < pk) | ((key == pk) & (tri > pt)), pix, n_pix)
+                return pix, key, tri
+
+            def best_key(frags, best):
+                pix, key, _ = below(frags)
+                return best.at[pix].max(key, mode="drop")
+
+            def best_tri(frags, best):
+                pix, key, tri = below(frags)
+                at = key == key_max.at[pix].get(mode="fill", fill_value=-jnp.inf)
+                return best.at[jnp.where(at, pix, n_pix)].min(tri, mode="drop")
+
+            key_max = over_chunks(best_key, jnp.full((n_pix,), -jnp.inf, first[1].dtype))
+            prev_key, prev_tri = key_max, over_chunks(best_tri, jnp.full((n_pix,), T, jnp.int32))
+            chosen.append(prev_tri)
+    ids = jnp.stack(chosen[:K], axis=-1)
+    return (ids, chosen[K] < T) if spare else ids
 
 
-def _select_top_packed(pix, key, tri, n_pix, T, K, key_range, tri_bits, key_bits):
-    lo, hi = key_range
-    levels = (1 << key_bits) - 1
-    low_mask = (1 << tri_bits) - 1
-    q = jnp.floor((key - lo) * (levels / (hi - lo)))
-    q = jnp.clip(jnp.where(jnp.isfinite(q), q, 0), 0, levels).astype(jnp.int32)
-    # Larger is better in both parts: the key, then the lower triangle index. -1: no fragment.
-    packed = jnp.where(pix < n_pix, (q << tri_bits) | (low_mask - tri), -1)
-    chosen = []
-    for k in range(K):  # K is static and small
-        best = jnp.full((n_pix,), -1, jnp.int32).at[pix].max(packed, mode="drop")
-        chosen.append(jnp.where(best >= 0, low_mask - (best & low_mask), T))
-        if k + 1 < K:  # each fragment is unique (pixel, triangle), so exactly the winner drops
-            packed = jnp.where(packed == best.at[pix].get(mode="fill", fill_value=-1), -1, packed)
-    return jnp.stack(chosen, axis=-1)
+def _pair_chunks(s: Bins, chunk: int):
+    """Loop steps that cover the pairs: ceil(total / chunk), traced."""
+    return (s.total + (chunk - 1)) // chunk
 
 
 def rasterize_hard(
@@ -300,8 +373,8 @@ def rasterize_hard(
     width: int,
     height: int,
     *,
-    capacity: int,
     tile: int = DEFAULT_TILE,
+    chunk: int | None = None,
 ) -> Fragments:
     """Hard-edged rasterization with the course's z-buffer (K = 1 fragment per pixel).
 
@@ -309,47 +382,47 @@ def rasterize_hard(
     from ``transform.to_screen``. At a discontinuity: a sample exactly on an edge goes to
     the triangle for which that edge is a top or left edge; zero-area triangles and those
     with a vertex behind the eye draw nothing; on equal depth the earlier triangle wins.
+    chunk: pairs per loop step (default ``chunk_size``); any value gives the same image.
     """
     T = screen.shape[0]
     dtype = screen.dtype
-    s = _setup(screen, in_front, width, height, tile)
-    tri, ox_i, oy_i, live, overflow = _pairs(s, capacity, tile)
-    ox, oy = ox_i.astype(dtype), oy_i.astype(dtype)
-    A, B, E0 = _edges(s, tri, ox, oy)
-    top_left = (A > 0) | ((A == 0) & (B > 0))
-
-    # Depth plane of each pair's triangle, relative to the tile origin. It interpolates
-    # depth differences from the first vertex: depths are ~0.9 and slivers have tiny areas,
-    # so interpolating z itself would cancel catastrophically (wrong winners at the teapot's
-    # lid, where slivers fan out).
-    Z = s.z[tri]
-    dZ = Z - Z[:, :1]
-    area = jnp.abs(s.area2[tri])
-    safe_area = jnp.where(area > 0, area, 1)
-    zx = jnp.sum(A * dZ, axis=1) / safe_area
-    zy = jnp.sum(B * dZ, axis=1) / safe_area
-    z0 = Z[:, 0] + jnp.sum(E0 * dZ, axis=1) / safe_area
-
+    fixed = jax.lax.stop_gradient(screen)  # the choice is discrete; bary carries gradients
+    s = bin_triangles(fixed, in_front, width, height, tile)
+    chunk = chunk or chunk_size(T, width, height, tile)
     dx, dy, fdx, fdy = _tile_pixels(tile, dtype)
-    E = E0[:, :, None] + A[:, :, None] * fdx + B[:, :, None] * fdy  # (P, 3, tile^2)
-    inside = jnp.all(jnp.where(top_left[:, :, None], E >= 0, E > 0), axis=1)
-    z = z0[:, None] + zx[:, None] * fdx + zy[:, None] * fdy
-    px = ox_i[:, None] + dx
-    py = oy_i[:, None] + dy
-    keep = inside & live[:, None] & (px < width) & (py < height) & (z < 1)
     n_pix = width * height
-    # Only what the key needs is materialised: XLA would recompute it in every scatter.
-    z = materialized(jnp.where(keep, z, jnp.inf))
-    pix = jnp.where(z < jnp.inf, py * width + px, n_pix)
 
-    # The z-buffer: the least depth wins, and among equal depths the earliest triangle
-    # (the sequential strict-< rule leaves exactly that one).
-    tri_px = jnp.broadcast_to(tri[:, None], pix.shape)
-    winner = select_top(pix, -z, tri_px, n_pix, T, 1).reshape(height, width)
+    def fragments_of(i):
+        tri, ox_i, oy_i, live = _chunk_pairs(s, i * chunk, chunk, tile)
+        ox, oy = ox_i.astype(dtype), oy_i.astype(dtype)
+        A, B, E0 = _edges(s, tri, ox, oy)
+        top_left = (A > 0) | ((A == 0) & (B > 0))
+        # Depth plane of each pair's triangle, relative to the tile origin. It interpolates
+        # depth differences from the first vertex: depths are ~0.9 and slivers have tiny
+        # areas, so interpolating z itself would cancel catastrophically (wrong winners at
+        # the teapot's lid, where slivers fan out).
+        Z = s.z[tri]
+        dZ = Z - Z[:, :1]
+        area = jnp.abs(s.area2[tri])
+        safe_area = jnp.where(area > 0, area, 1)
+        zx = jnp.sum(A * dZ, axis=1) / safe_area
+        zy = jnp.sum(B * dZ, axis=1) / safe_area
+        z0 = Z[:, 0] + jnp.sum(E0 * dZ, axis=1) / safe_area
+        E = E0[:, :, None] + A[:, :, None] * fdx + B[:, :, None] * fdy  # (P, 3, tile^2)
+        inside = jnp.all(jnp.where(top_left[:, :, None], E >= 0, E > 0), axis=1)
+        z = z0[:, None] + zx[:, None] * fdx + zy[:, None] * fdy
+        px = ox_i[:, None] + dx
+        py = oy_i[:, None] + dy
+        keep = inside & live[:, None] & (px < width) & (py < height) & (z < 1)
+        # The z-buffer as a top-1 of -z: the least depth wins, and among equal depths the
+        # earliest triangle (the sequential strict-< rule leaves exactly that one).
+        pix = jnp.where(keep, py * width + px, n_pix)
+        return pix.ravel(), -z.ravel(), jnp.broadcast_to(tri[:, None], pix.shape).ravel()
 
+    winner = select_top(fragments_of, _pair_chunks(s, chunk), n_pix, T, 1).reshape(height, width)
     covered = winner < T
     bary = barycentrics(screen, winner, width, height)
-    depth = jnp.where(covered, jnp.sum(bary * s.z[jnp.minimum(winner, T - 1)], axis=-1), 1)
+    depth = jnp.where(covered, jnp.sum(bary * screen[..., 2][jnp.minimum(winner, T - 1)], axis=-1), 1)
     weight = covered.astype(dtype)
     return Fragments(
         tri=winner[..., None],
@@ -357,8 +430,8 @@ def rasterize_hard(
         bary=bary[:, :, None, :],
         depth=depth[..., None],
         background=1 - weight,
-        overflow=overflow,
         truncated=jnp.zeros((), jnp.int32),
+        n_triangles=T,
     )
 
 
@@ -366,17 +439,16 @@ class SoftSelection(eqx.Module):
     """Which K triangles each pixel keeps in soft mode (not differentiable: it only chooses).
 
     chosen: (H, W, K) triangle ids, best first, T for an empty slot; valid_tri: (T,) drawn at
-    all; overflow, truncated: as in Fragments.
+    all; truncated: as in Fragments.
     """
 
     chosen: Int[Array, "h w k"]
     valid_tri: Array
-    overflow: Int[Array, ""]
     truncated: Int[Array, ""]
 
 
-def select_soft(screen, in_front, width: int, height: int, *, sigma, K: int, capacity: int,
-                tile: int = DEFAULT_TILE) -> SoftSelection:  # fmt: skip
+def select_soft(screen, in_front, width: int, height: int, *, sigma, K: int,
+                tile: int = DEFAULT_TILE, chunk: int | None = None) -> SoftSelection:  # fmt: skip
     """Soft-mode binning and candidate choice (``soft`` module docstring).
 
     Triangles are binned with their bounding boxes grown by sigma * CUTOFF pixels, where
@@ -388,26 +460,30 @@ def select_soft(screen, in_front, width: int, height: int, *, sigma, K: int, cap
     dtype = screen.dtype
     fixed = jax.lax.stop_gradient(screen)
     reach = jax.lax.stop_gradient(soft.CUTOFF * sigma)
-    s = _setup(fixed, in_front, width, height, tile, grow=reach)
-    tri, ox_i, oy_i, live, overflow = _pairs(s, capacity, tile)
-    # Each pair's triangle set-up, gathered once: XLA would otherwise redo the gathers and
-    # divisions for every pixel of the tile.
+    s = bin_triangles(fixed, in_front, width, height, tile, grow=reach)
+    chunk = chunk or chunk_size(T, width, height, tile)
+    # The triangle set-up once per triangle; each chunk gathers its pairs' rows.
     setup = soft.triangles(*(_vertices(fixed[..., c]) for c in range(3)))
-    pair = materialized(jax.tree_util.tree_map(lambda a: a[tri][:, None], setup))
-    dx, dy, fdx, fdy = _tile_pixels(tile, dtype)
-    px, py = ox_i[:, None] + dx, oy_i[:, None] + dy
-    d, _, z, ok = soft.soft_terms(pair, px.astype(dtype), py.astype(dtype))
     near, far = soft.depth_range(fixed, s.valid)
-    key = soft.selection_key(d, soft.inverse_depth(z, near, far), sigma)
-    keep = live[:, None] & ok & (d > -reach) & (px < width) & (py < height) & (z >= 0) & (z < 1)
+    dx, dy, _, _ = _tile_pixels(tile, dtype)
     n_pix = width * height
-    key = materialized(jnp.where(keep, key, -jnp.inf))
-    pix = jnp.where(key > -jnp.inf, py * width + px, n_pix)
-    tri_px = jnp.broadcast_to(tri[:, None], pix.shape)
-    chosen = select_top(pix, key, tri_px, n_pix, T, K, key_range=soft.KEY_RANGE).reshape(height, width, K)
-    candidates = jnp.zeros((n_pix,), jnp.int32).at[pix.ravel()].add(1, mode="drop")
-    truncated = jnp.sum(candidates > K).astype(jnp.int32)
-    return SoftSelection(chosen, s.valid, overflow, truncated)
+
+    def fragments_of(i):
+        tri, ox_i, oy_i, live = _chunk_pairs(s, i * chunk, chunk, tile)
+        # Each pair's set-up gathered once: XLA would otherwise redo the gathers for every
+        # pixel of the tile.
+        pair = materialized(jax.tree_util.tree_map(lambda a: a[tri][:, None], setup))
+        px, py = ox_i[:, None] + dx, oy_i[:, None] + dy
+        d, _, z, ok = soft.soft_terms(pair, px.astype(dtype), py.astype(dtype))
+        key = soft.selection_key(d, soft.inverse_depth(z, near, far), sigma)
+        keep = live[:, None] & ok & (d > -reach) & (px < width) & (py < height) & (z >= 0) & (z < 1)
+        pix = jnp.where(keep, py * width + px, n_pix)
+        return pix.ravel(), key.ravel(), jnp.broadcast_to(tri[:, None], pix.shape).ravel()
+
+    chosen, more = select_top(fragments_of, _pair_chunks(s, chunk), n_pix, T, K,
+                              key_range=soft.KEY_RANGE, spare=True)  # fmt: skip
+    truncated = jnp.sum(more).astype(jnp.int32)
+    return SoftSelection(chosen.reshape(height, width, K), s.valid, truncated)
 
 
 def _vertices(a):
@@ -415,24 +491,17 @@ def _vertices(a):
     return a[:, 0], a[:, 1], a[:, 2]
 
 
-def soft_fragments(screen, selection: SoftSelection, sigma, gamma, rows=None) -> Fragments:
-    """Differentiable soft fragments of the chosen triangles.
+def soft_fragments(screen, selection: SoftSelection, sigma, gamma) -> Fragments:
+    """Differentiable soft fragments (H, W, K) of the chosen triangles.
 
-    rows: None for dense fragments (H, W, K); or (F,) flat pixel indices (H * W for padding)
-    for compact ones, evaluated at those pixels only. The work runs with the K candidates on
-    the leading axis (contiguous arrays for XLA's CPU loops); the result has them last.
+    The work runs with the K candidates on the leading axis (contiguous arrays for XLA's CPU
+    loops); the result has them last.
     """
     T = screen.shape[0]
     dtype = screen.dtype
     height, width, K = selection.chosen.shape
-    if rows is None:
-        tri = jnp.moveaxis(selection.chosen, -1, 0)  # (K, H, W)
-        py, px = jnp.meshgrid(jnp.arange(height), jnp.arange(width), indexing="ij")
-    else:
-        n_pix = height * width
-        flat = selection.chosen.reshape(n_pix, K)[jnp.minimum(rows, n_pix - 1)]
-        tri = jnp.where((rows < n_pix)[:, None], flat, T).T  # (K, F)
-        py, px = rows // width, rows % width
+    tri = jnp.moveaxis(selection.chosen, -1, 0)  # (K, H, W)
+    py, px = jnp.meshgrid(jnp.arange(height), jnp.arange(width), indexing="ij")
     t = jnp.minimum(tri, T - 1)
     setup = soft.triangles(*([col[t] for col in _vertices(screen[..., c])] for c in range(3)))
     # The gradient of every set-up field once into memory (``safe.materialized_gradient``).
@@ -444,7 +513,9 @@ def soft_fragments(screen, selection: SoftSelection, sigma, gamma, rows=None) ->
     # Materialised: aggregate reads each candidate's terms in every pair it forms, and z'
     # must be computed once (``soft.aggregate``).
     d, z, z_prime = materialized((d, z, soft.inverse_depth(z, near, far)))
-    weight, background = soft.aggregate(d, z_prime, valid, sigma, gamma)
+    # The weights into memory too: fused into shading, their rounding (amplified by 1 / gamma)
+    # would depend on what the caller does with the image.
+    weight, background = materialized(soft.aggregate(d, z_prime, valid, sigma, gamma))
 
     def last(a):  # (K, ...) to (..., K)
         return jnp.moveaxis(a, 0, -1)
@@ -456,18 +527,16 @@ def soft_fragments(screen, selection: SoftSelection, sigma, gamma, rows=None) ->
         bary=jnp.moveaxis(jnp.where(valid[..., None], bary, 0), 0, -2),
         depth=last(jnp.where(valid, z, 1)),
         background=background,
-        overflow=selection.overflow,
         truncated=selection.truncated,
-        pixel=None if rows is None else rows.astype(jnp.int32),
-        image_shape=None if rows is None else (height, width),
+        n_triangles=T,
     )
 
 
 def rasterize_soft(screen, in_front, width: int, height: int, *, sigma, gamma, K: int,
-                   capacity: int, tile: int = DEFAULT_TILE) -> Fragments:  # fmt: skip
+                   tile: int = DEFAULT_TILE, chunk: int | None = None) -> Fragments:  # fmt: skip
     """Soft-coverage rasterization: K dense fragments per pixel (``select_soft``, then
     ``soft_fragments`` evaluates the chosen K differentiably)."""
-    selection = select_soft(screen, in_front, width, height, sigma=sigma, K=K, capacity=capacity, tile=tile)
+    selection = select_soft(screen, in_front, width, height, sigma=sigma, K=K, tile=tile, chunk=chunk)
     return soft_fragments(screen, selection, sigma, gamma)
 
 

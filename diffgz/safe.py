@@ -80,25 +80,29 @@ def safe_sqrt(x):
 
 
 def materialized(values):
-    """``values`` (a pytree with a floating leaf), computed once into memory before the
-    gathers and scatters that read it.
+    """``values`` (a pytree of arrays), computed once into memory before the gathers and
+    scatters that read it.
 
     XLA on the CPU fuses the elementwise work that produces an array into each gather or
     scatter that reads it, so that work is redone for every read: the lighting of T x 3
     vertices for every pixel (Gouraud at 1024^2: 32 ms instead of 1.7 ms), the soft
     coverage of every fragment in every selection round (70 ms instead of 5). An
     optimization_barrier does not stop it; a conditional does. The predicate is false only
-    when the first floating value is NaN, and then every floating result is NaN.
+    when the first floating value is NaN, and then every floating result is NaN; with no
+    floating leaf, when the first integer is -1 (which XLA cannot fold away), and then the
+    values are returned as they are.
     """
     leaves = jax.tree_util.tree_leaves(values)
-    first = next(a for a in leaves if jnp.issubdtype(a.dtype, jnp.floating)).reshape(-1)[0]
+    floats = [a for a in leaves if jnp.issubdtype(a.dtype, jnp.floating)]
+    first = (floats or leaves)[0].reshape(-1)[0]
+    keep = first == first if floats else first != -1
 
     def poisoned(v):
         return jax.tree_util.tree_map(
             lambda a: jnp.full_like(a, jnp.nan) if jnp.issubdtype(a.dtype, jnp.floating) else a, v
         )
 
-    return jax.lax.cond(first == first, lambda v: v, poisoned, values)
+    return jax.lax.cond(keep, lambda v: v, poisoned if floats else lambda v: v, values)
 
 
 def materialized_gradient(values):

@@ -17,10 +17,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import diffgz
-from diffgz.raster import default_capacity
-from diffgz.render import resolve_capacity
 from diffgz.scene import Scene
-from diffgz.soft import CUTOFF
 
 from .errors import FitError
 from .params import ParamSpec, make_spec, parse_init
@@ -50,7 +47,6 @@ class Problem:
     sigma: float
     gamma: float
     K: int
-    capacities: tuple  # soft mode with a moving raster: pair-list sizes
     sources: tuple  # where each target came from
     encodings: tuple
 
@@ -59,18 +55,18 @@ class Problem:
         """Residuals that count (mask pixels x 3)."""
         return int(sum(float(jnp.sum(m)) for m in self.data.masks) * 3)
 
-    def _image(self, scene, fragments, q, capacity=None):
+    def _image(self, scene, fragments, q):
         """A view's float image at q: its fixed raster re-shaded, or a soft render where the
-        raster moves (capacity None: counted, outside jit)."""
+        raster moves."""
         fitted = self.spec.apply(scene, q)
         if fragments is None:
-            return diffgz.render(fitted, "soft", sigma=self.sigma, gamma=self.gamma, K=self.K, capacity=capacity)
+            return diffgz.render(fitted, "soft", sigma=self.sigma, gamma=self.gamma, K=self.K)
         return diffgz.shade(fragments, fitted)
 
     def residual(self, q, data: Data):
         parts = []
-        for scene, fragments, target, mask, cap in zip(data.scenes, data.fragments, data.targets, data.masks, self.capacities):
-            parts.append(((self._image(scene, fragments, q, cap) - target) * mask).reshape(-1))
+        for scene, fragments, target, mask in zip(data.scenes, data.fragments, data.targets, data.masks):
+            parts.append(((self._image(scene, fragments, q) - target) * mask).reshape(-1))
         return parts[0] if len(parts) == 1 else jnp.concatenate(parts)
 
     def render(self, q, view: int = 0):
@@ -120,21 +116,20 @@ def build_problem(
         raise FitError(f"--init {unknown[0]}: not a fitted parameter (fitted: {', '.join(spec.names)})")
     q0 = spec.q_of_scene(scenes[0], _expand_init(init, spec))
 
-    frags, images, masks, caps = [], [], [], []
+    frags, images, masks = [], [], []
     for s, t in zip(scenes, targets):
         check_size(t, s.width, s.height)
         dtype = s.dtype
+        # A fixed raster is compacted once, so that each step shades what is on screen.
+        hard = diffgz.rasterize(s)
         if mode == "hard":
-            f = diffgz.rasterize(s)
-            cap = None
+            f = diffgz.compact(hard)
         elif spec.moves_geometry():
             f = None
-            cap = default_capacity(2 * resolve_capacity(s, grow=sigma * CUTOFF))  # room to move
         else:
-            f = diffgz.rasterize(s, "soft", sigma=sigma, gamma=gamma, K=K)
-            cap = None
+            f = diffgz.compact(diffgz.rasterize(s, "soft", sigma=sigma, gamma=gamma, K=K))
         if mask == "foreground":
-            covered = np.asarray(diffgz.rasterize(s, compact_pixels=False).background) < 1
+            covered = np.asarray(hard.background) < 1
         else:
             covered = np.ones((s.height, s.width), bool)
         if not covered.any():
@@ -142,9 +137,8 @@ def build_problem(
         frags.append(f)
         images.append(jnp.asarray(t.image, dtype))
         masks.append(jnp.asarray(covered[..., None], dtype))
-        caps.append(cap)
     data = Data(tuple(scenes), tuple(frags), tuple(images), tuple(masks))
-    return Problem(spec, data, q0, mode, sigma, gamma, K, tuple(caps),
+    return Problem(spec, data, q0, mode, sigma, gamma, K,
                    tuple(t.source for t in targets), tuple(t.encoding for t in targets))  # fmt: skip
 
 

@@ -34,7 +34,6 @@ from diffgz.scene import Camera, Lights, Material, Mesh, Scene
 
 SIZE = 16
 T = 4
-CAPACITY = T * (SIZE // 4) ** 2  # every (triangle, tile) pair: never overflows
 TOLERANCE = {"float64": 1e-4, "float32": 1e-2}
 SHADING = ("ka", "kd", "ks", "spec", "light_color", "light_dir", "ambient")
 OFF = [[100.0, 100.0, 0.0], [101.0, 100.0, 0.0], [100.0, 101.0, 0.0]]  # a padding triangle, off screen
@@ -228,8 +227,8 @@ def with_params(scene: Scene, p: dict) -> Scene:
 def image_fn(mode: str):
     def image(scene, sigma, gamma):
         if mode == "hard":
-            return diffgz.render(scene, capacity=CAPACITY)
-        return diffgz.render(scene, "soft", sigma=sigma, gamma=gamma, capacity=CAPACITY)
+            return diffgz.render(scene)
+        return diffgz.render(scene, "soft", sigma=sigma, gamma=gamma)
 
     return image
 

@@ -22,7 +22,6 @@ import diffgz  # noqa: E402
 from diffgz.scene import Camera, Lights, Material, Mesh, Scene  # noqa: E402
 
 T, SIZE, L = 6, 12, 2
-CAPACITY = T * (SIZE // 4) ** 2
 EXAMPLES = 1000
 
 
@@ -69,7 +68,7 @@ WEIGHTS = jnp.asarray(np.random.default_rng(1).uniform(0.5, 1.5, (SIZE, SIZE, 3)
 
 def _loss(scene, mode, sigma, gamma):
     kw = {} if mode == "hard" else dict(sigma=sigma, gamma=gamma)
-    image = diffgz.render(scene, mode, capacity=CAPACITY, **kw)
+    image = diffgz.render(scene, mode, **kw)
     return jnp.sum(WEIGHTS * image), image
 
 

@@ -11,7 +11,7 @@ import diffgz
 from conftest import triangle_scene
 from diffgz.display import ctoi
 from diffgz.presets import default_scene
-from diffgz.render import image_normals, resolve_capacity
+from diffgz.render import image_normals
 from diffgz.shade import lighting
 
 ONE = jnp.ones(3)
@@ -62,7 +62,7 @@ def _square():
 def test_flat_mode_uses_first_vertex_normal():
     positions, normals = _square()
     scene = triangle_scene(positions, normals, interp="flat", width=24, height=24)
-    frags = diffgz.rasterize(scene, compact_pixels=False)
+    frags = diffgz.rasterize(scene)
     image = np.asarray(diffgz.shade(frags, scene))
     N0 = image_normals(scene)[:, 0, :]
     m = scene.material
@@ -82,7 +82,7 @@ def test_flat_mode_without_lights_uses_rgb_color():
     scene = triangle_scene(positions, normals, interp="flat", lights=False, width=24, height=24)
     colors = jnp.asarray([[0.9, 0.1, 0.2], [0.3, 0.8, 0.4]])
     scene = eqx.tree_at(lambda s: s.mesh.colors, scene, colors, is_leaf=lambda x: x is None)
-    frags = diffgz.rasterize(scene, compact_pixels=False)
+    frags = diffgz.rasterize(scene)
     image = np.asarray(diffgz.shade(frags, scene))
     tri = np.asarray(frags.tri[..., 0])
     np.testing.assert_array_equal(image[tri == 1][0], np.asarray(colors[1]))
@@ -92,7 +92,7 @@ def test_gouraud_interpolates_vertex_colours_and_phong_renormalises():
     positions, normals = _square()
     gouraud = triangle_scene(positions, normals, interp="color", width=24, height=24)
     phong = triangle_scene(positions, normals, interp="normals", width=24, height=24)
-    frags = diffgz.rasterize(gouraud, compact_pixels=False)
+    frags = diffgz.rasterize(gouraud)
     img_g = np.asarray(diffgz.shade(frags, gouraud))
     img_p = np.asarray(diffgz.shade(frags, phong))
     N = image_normals(gouraud)
@@ -113,7 +113,7 @@ def test_gouraud_interpolates_vertex_colours_and_phong_renormalises():
 def test_background_is_exact_in_the_display():
     scene = default_scene(32, 32)
     d = np.asarray(diffgz.display(diffgz.render(scene)))
-    frags = diffgz.rasterize(scene, compact_pixels=False)
+    frags = diffgz.rasterize(scene)
     empty = np.asarray(frags.background) == 1
     assert empty.sum() > 0
     np.testing.assert_array_equal(d[empty], np.broadcast_to(scene.background, d[empty].shape))
@@ -123,17 +123,15 @@ def test_background_is_exact_in_the_display():
 
 def test_jit_vmap_grad_through_render_rasterize_shade():
     scene = default_scene(48, 48)
-    capacity = resolve_capacity(scene)
     eager = diffgz.render(scene)
-    jitted = jax.jit(lambda s: diffgz.render(s, capacity=capacity))(scene)
-    # Eager shading runs on compact fragments, jitted on dense ones: two compiled programs,
-    # equal to float32 rounding.
-    np.testing.assert_allclose(np.asarray(jitted), np.asarray(eager), atol=1e-5)
-    dense_eager = diffgz.shade(diffgz.rasterize(scene, compact_pixels=False), scene)
-    np.testing.assert_array_equal(np.asarray(jitted), np.asarray(dense_eager))
-    # jit with no capacity: the static bound is used.
-    np.testing.assert_array_equal(np.asarray(jax.jit(diffgz.render)(scene)), np.asarray(jitted))
-    frags = jax.jit(lambda s: diffgz.rasterize(s, capacity=capacity))(scene)
+    jitted = jax.jit(diffgz.render)(scene)
+    # The same program, traced inside the caller's jit: the same image, bit for bit.
+    np.testing.assert_array_equal(np.asarray(jitted), np.asarray(eager))
+    frags = jax.jit(diffgz.rasterize)(scene)
+    eager_frags = diffgz.rasterize(scene)
+    for a, b in zip(jax.tree_util.tree_leaves(frags), jax.tree_util.tree_leaves(eager_frags)):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    np.testing.assert_allclose(np.asarray(diffgz.shade(frags, scene)), np.asarray(eager), atol=1e-6)
 
     def with_kd(kd):
         return eqx.tree_at(lambda s: s.material.kd, scene, kd)
@@ -155,9 +153,9 @@ def test_jit_vmap_grad_through_render_rasterize_shade():
         fd = (loss(kd0 + e) - loss(kd0 - e)) / (2 * eps)
         np.testing.assert_allclose(float(g[c]), float(fd), rtol=2e-3)
     # grad through rasterize + shade (render) too: the image depends on Kd only via shade.
-    g_render = jax.grad(lambda kd: jnp.sum(diffgz.render(with_kd(kd), capacity=capacity) ** 2))(kd0)
+    g_render = jax.grad(lambda kd: jnp.sum(diffgz.render(with_kd(kd)) ** 2))(kd0)
     np.testing.assert_allclose(np.asarray(g_render), np.asarray(g), rtol=1e-5)
-    vm = jax.vmap(lambda kd: diffgz.render(with_kd(kd), capacity=capacity))(kds)
+    vm = jax.vmap(lambda kd: diffgz.render(with_kd(kd)))(kds)
     np.testing.assert_allclose(np.asarray(vm), np.asarray(batch), atol=1e-6)
 
 

@@ -42,19 +42,19 @@ def brute_force(screen, width, height):
     return owner
 
 
-_rasterize = jax.jit(raster.rasterize_hard, static_argnums=(2, 3), static_argnames=("capacity", "tile"))
+_rasterize = jax.jit(raster.rasterize_hard, static_argnums=(2, 3), static_argnames=("chunk", "tile"))
 
 
-def run(screen, width, height, tile=4, capacity=4096, in_front=None):
+def run(screen, width, height, tile=4, chunk=None, in_front=None):
     screen = jnp.asarray(screen, jnp.float32)
     if in_front is None:
         in_front = jnp.ones(screen.shape[0], bool)
-    return _rasterize(screen, in_front, width, height, capacity=capacity, tile=tile)
+    return _rasterize(screen, in_front, width, height, chunk=chunk, tile=tile)
 
 
 @pytest.mark.parametrize("seed", range(6))
-@pytest.mark.parametrize("tile", [4, 8])
-def test_matches_all_pairs_model_on_exact_grid(seed, tile):
+@pytest.mark.parametrize("tile, chunk", [(4, None), (8, None), (4, 7)])
+def test_matches_all_pairs_model_on_exact_grid(seed, tile, chunk):
     """Vertices on a 1/8-pixel grid: edge functions are exact in float32, so many samples lie
     exactly on edges and the tie rule is exercised; depths are constant per triangle with
     repeats, so the earlier-wins rule is too."""
@@ -64,9 +64,9 @@ def test_matches_all_pairs_model_on_exact_grid(seed, tile):
     z = rng.choice([0.2, 0.4, 0.6], size=(T, 1, 1)) * np.ones((1, 3, 1))
     screen = np.concatenate([xy, z], axis=-1)
     screen[5] = screen[4]  # a coincident pair: the earlier must win
-    frags = run(screen, W, H, tile=tile)
+    # chunk 7: the pairs visited over many loop steps, a triangle's tiles split across them.
+    frags = run(screen, W, H, tile=tile, chunk=chunk)
     np.testing.assert_array_equal(np.asarray(frags.tri[..., 0]), brute_force(screen, W, H))
-    assert int(frags.overflow) == 0
 
 
 @pytest.mark.parametrize("seed", range(3))
@@ -124,21 +124,32 @@ def test_offscreen_and_huge_triangles():
         [(-50, -50, 0.3), (-40, -50, 0.3), (-50, -40, 0.3)],  # entirely off screen
         [(-1e7, -1e7, 0.6), (1e7, -1e7, 0.6), (0, 1e7, 0.6)],  # covers everything
     ]
-    frags = run(screen, 10, 10, capacity=64)
+    frags = run(screen, 10, 10, chunk=3)
     assert np.all(np.asarray(frags.tri) == 1)
 
 
-def test_overflow_is_counted_and_raised():
+def test_chunk_size_changes_nothing_and_is_checked():
+    """The pair list is visited in loop steps of ``chunk`` pairs: any chunk gives the same
+    fragments, under jit included (a traced trip count); chunk and tile are checked."""
     from diffgz.presets import default_scene
     from diffgz.render import rasterize
 
-    scene = default_scene(64, 64)
-    frags = rasterize(scene, capacity=16, check=False)
-    assert int(frags.overflow) > 0
-    with pytest.raises(Exception, match="capacity of 16"):
-        jax.block_until_ready(rasterize(scene, capacity=16))
-    with pytest.raises(DiffgzError, match="positive"):
-        rasterize(scene, capacity=0)
+    scene = default_scene(48, 40)
+    ref = rasterize(scene)
+    for chunk in (1, 5, 64, 1 << 14):
+        f = jax.jit(lambda s, c=chunk: rasterize(s, chunk=c))(scene)
+        np.testing.assert_array_equal(np.asarray(f.tri), np.asarray(ref.tri))
+        np.testing.assert_array_equal(np.asarray(f.bary), np.asarray(ref.bary))
+    soft = rasterize(scene, "soft")
+    for chunk in (3, 1 << 14):
+        f = rasterize(scene, "soft", chunk=chunk)
+        np.testing.assert_array_equal(np.asarray(f.tri), np.asarray(soft.tri))
+        assert int(f.truncated) == int(soft.truncated)
+    for bad in (0, -3, 2.5, True):
+        with pytest.raises(DiffgzError, match="positive integer"):
+            rasterize(scene, chunk=bad)
+        with pytest.raises(DiffgzError, match="positive integer"):
+            rasterize(scene, tile=bad)
 
 
 def test_barycentrics_interpolate_the_plane():
@@ -163,9 +174,18 @@ def test_select_top_quantised_keys_keep_order_and_ties(T):
     tri = jnp.asarray(cell % min(T, 100) * (T // min(T, 100)), jnp.int32)
     # Keys on a grid of 1e-3 in [0, 3]: far coarser than the quantisation, with exact ties.
     key = jnp.asarray(rng.integers(0, 3001, n) / 1000.0, jnp.float32)
-    exact = raster.select_top(pix, key, tri, n_pix, T, 4)
-    packed = raster.select_top(pix, key, tri, n_pix, T, 4, key_range=(0.0, 3.0))
+
+    def chunks(i):  # visited in 7 loop steps of 86 fragments (the last one padded)
+        take = lambda a, fill: jnp.pad(a, (0, 2), constant_values=fill)[i * 86 + jnp.arange(86)]  # noqa: E731
+        return take(pix, n_pix), take(key, 0), take(tri, 0)
+
+    n_chunks = jnp.asarray(7)
+    exact = raster.select_top(chunks, n_chunks, n_pix, T, 4)
+    packed = raster.select_top(chunks, n_chunks, n_pix, T, 4, key_range=(0.0, 3.0))
     np.testing.assert_array_equal(np.asarray(packed), np.asarray(exact))
+    _, more = raster.select_top(chunks, n_chunks, n_pix, T, 4, key_range=(0.0, 3.0), spare=True)
+    counts = np.bincount(np.asarray(pix), minlength=n_pix + 1)[:n_pix]
+    np.testing.assert_array_equal(np.asarray(more), counts > 4)
     # Against a sort, pixel by pixel: key descending, then the lower triangle.
     p, k, t = np.asarray(pix), np.asarray(key), np.asarray(tri)
     for q in range(n_pix):

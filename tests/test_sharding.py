@@ -32,7 +32,7 @@ SCRIPT = textwrap.dedent(
         np.testing.assert_array_equal(np.asarray(out), plain)
         # and a batch of cameras through rasterize + shade, sharded the same way
         positions = jnp.array([[13.2, -8.7, -14.8], [12.0, -9.5, -15.5], [13.0, -8.0, -14.0], [14.0, -9.0, -15.0]])
-        render = jax.jit(jax.vmap(lambda p: diffgz.render(eqx.tree_at(lambda s: s.camera.position, scene, p), mode, capacity=4096)))
+        render = jax.jit(jax.vmap(lambda p: diffgz.render(eqx.tree_at(lambda s: s.camera.position, scene, p), mode)))
         ref = np.asarray(render(positions))
         got = render(jax.device_put(positions, NamedSharding(mesh, P("batch"))))
         assert len(got.sharding.device_set) == 2

@@ -74,7 +74,7 @@ def test_gradient_matches_central_differences_float64(name):
         scene = small_scene(jnp.float64)
         rng = np.random.default_rng(7)
         pixel_weights = jnp.asarray(rng.normal(size=(24, 24, 3)))
-        kw = dict(sigma=1.5, gamma=0.05, K=4, capacity=1024)  # K = T: nothing truncated
+        kw = dict(sigma=1.5, gamma=0.05, K=4)  # K = T: nothing truncated
 
         def loss(s):
             return jnp.sum(pixel_weights * diffgz.render(s, "soft", **kw))
@@ -146,14 +146,14 @@ def test_images_and_gradients_are_finite(mode):
     for name, scene in _scenes():
         image = diffgz.render(scene, mode)
         assert np.all(np.isfinite(np.asarray(image))), name
-        grads = eqx.filter_jit(eqx.filter_grad(lambda s: jnp.sum(diffgz.render(s, mode, capacity=1 << 14) ** 2)))(scene)
+        grads = eqx.filter_jit(eqx.filter_grad(lambda s: jnp.sum(diffgz.render(s, mode) ** 2)))(scene)
         for leaf in jax.tree_util.tree_leaves(grads):
             assert np.all(np.isfinite(np.asarray(leaf))), name
 
 
 def test_rasterize_once_reshade_many():
     scene = default_scene(40, 40)
-    frags = diffgz.rasterize(scene, "soft", sigma=0.5, gamma=0.01, compact_pixels=False)
+    frags = diffgz.rasterize(scene, "soft", sigma=0.5, gamma=0.01)
     assert frags.tri.shape == (40, 40, 4) and frags.weight.shape == (40, 40, 4)
     np.testing.assert_allclose(np.asarray(frags.weight.sum(-1) + frags.background), 1, atol=1e-5)
     np.testing.assert_allclose(np.asarray(diffgz.shade(frags, scene)),
@@ -168,8 +168,9 @@ def test_rasterize_once_reshade_many():
 def test_compact_fragments_shade_as_dense(mode):
     # equal to float32 rounding: compact and dense rows compile to differently vectorised pow
     scene = default_scene(48, 48)
-    dense = diffgz.rasterize(scene, mode, compact_pixels=False)
-    listed = diffgz.rasterize(scene, mode)  # eager: compact (soft: one row per occupied slot)
+    dense = diffgz.rasterize(scene, mode)
+    assert dense.pixel is None and dense.tri.shape[:2] == (48, 48)
+    listed = diffgz.compact(dense)  # hard: one row per pixel drawn; soft: per occupied slot
     assert listed.pixel is not None and listed.slots == (mode == "soft")
     if mode == "hard":
         used = int(np.sum(np.asarray(dense.background) < 1))
@@ -178,8 +179,11 @@ def test_compact_fragments_shade_as_dense(mode):
         assert used < 48 * 48 * 4
     assert used <= listed.tri.shape[0] < 2 * max(used, 256)
     np.testing.assert_allclose(np.asarray(diffgz.shade(listed, scene)), np.asarray(diffgz.shade(dense, scene)), atol=1e-5)
-    again = diffgz.compact(dense)
-    np.testing.assert_allclose(np.asarray(diffgz.shade(again, scene)), np.asarray(diffgz.shade(dense, scene)), atol=1e-5)
+    assert diffgz.compact(listed) is listed
+    sized = jax.jit(lambda f: diffgz.compact(f, size=listed.tri.shape[0]))(dense)
+    np.testing.assert_array_equal(np.asarray(sized.pixel), np.asarray(listed.pixel))
+    with pytest.raises(ValueError, match="under jit needs a static size"):
+        jax.jit(diffgz.compact)(dense)
     with pytest.raises(Exception, match="compact.size=8"):
         jax.block_until_ready(diffgz.compact(dense, size=8))
 
@@ -187,16 +191,15 @@ def test_compact_fragments_shade_as_dense(mode):
 def test_vmap_over_cameras_and_lights():
     scene = default_scene(32, 32)
     positions = jnp.array([[13.2, -8.7, -14.8], [12.0, -9.5, -15.5]])
-    capacity = 4096
 
     def at_camera(p):
-        return diffgz.render(eqx.tree_at(lambda s: s.camera.position, scene, p), "soft", capacity=capacity)
+        return diffgz.render(eqx.tree_at(lambda s: s.camera.position, scene, p), "soft")
 
     batch = jax.vmap(at_camera)(positions)
     for i in range(2):
         np.testing.assert_allclose(np.asarray(batch[i]), np.asarray(at_camera(positions[i])), atol=1e-5)
     colors = jnp.stack([scene.lights.color, 0.5 * scene.lights.color])
-    lit = jax.vmap(lambda c: diffgz.render(eqx.tree_at(lambda s: s.lights.color, scene, c), capacity=capacity))(colors)
+    lit = jax.vmap(lambda c: diffgz.render(eqx.tree_at(lambda s: s.lights.color, scene, c)))(colors)
     assert lit.shape == (2, 32, 32, 3) and float(lit[0].sum()) > float(lit[1].sum())
 
 
@@ -257,7 +260,7 @@ def test_truncated_counts_the_pixels_with_more_than_K_candidates():
     counts = reaching.sum(-1)
     assert counts.max() >= 3  # the test needs pixels with 2 and 3 candidates
     for K in (1, 2, 3, 4):
-        f = diffgz.rasterize(scene, "soft", sigma=sigma, K=K, compact_pixels=False)
+        f = diffgz.rasterize(scene, "soft", sigma=sigma, K=K)
         assert int(f.truncated) == int(np.sum(counts > K)), K
         kept = np.asarray(f.tri) < 4
         np.testing.assert_array_equal(kept.sum(-1), np.minimum(counts, K))

@@ -10,7 +10,7 @@ import pytest
 
 import diffgz
 from fitting import stability
-from fitting.stability import CAPACITY, SIZE, TOLERANCE, Suite, build_scene, cases, passes
+from fitting.stability import SIZE, TOLERANCE, Suite, build_scene, cases, passes
 
 CASES = {c.name: c for c in cases()}
 
@@ -55,8 +55,8 @@ def render(name, mode="hard", dtype=jnp.float32, edit=None):
     if edit:
         scene = edit(scene)
     kw = {} if mode == "hard" else dict(sigma=case.sigma, gamma=case.gamma)
-    return scene, diffgz.rasterize(scene, mode, capacity=CAPACITY, compact_pixels=False, **kw), np.asarray(
-        diffgz.render(scene, mode, capacity=CAPACITY, **kw)
+    return scene, diffgz.rasterize(scene, mode, **kw), np.asarray(
+        diffgz.render(scene, mode, **kw)
     )
 
 
@@ -125,8 +125,8 @@ def test_sign_rule_boundary_passes_no_gradient():
         scene, _, image = render(name)
         ambient_only = np.float32(scene.material.ka[0] * scene.ambient[0])
         assert bool(np.any(image[..., 0] != ambient_only)) == lit  # exactly: N.L = 1e-7 adds 4e-8
-        grad = jax.grad(lambda L: diffgz.render(scene.replace(lights=diffgz.Lights(L, scene.lights.color)),
-                                                capacity=CAPACITY).sum())(scene.lights.direction)  # fmt: skip
+        grad = jax.grad(lambda L: diffgz.render(scene.replace(lights=diffgz.Lights(L, scene.lights.color))).sum())(
+            scene.lights.direction)  # fmt: skip
         assert bool(np.any(np.asarray(grad) != 0)) == lit
 
 
@@ -137,7 +137,7 @@ def test_saturated_pixels_pass_no_gradient():
     assert np.all(image[covered] == 1)
     g = jax.grad(lambda kd, c: diffgz.render(scene.replace(
         material=diffgz.Material(scene.material.ka, kd, scene.material.ks, scene.material.spec),
-        lights=diffgz.Lights(scene.lights.direction, c)), capacity=CAPACITY).sum(), argnums=(0, 1))(
+        lights=diffgz.Lights(scene.lights.direction, c))).sum(), argnums=(0, 1))(
         scene.material.kd, scene.lights.color)  # fmt: skip
     assert all(np.all(np.asarray(x) == 0) for x in g)
 
