@@ -57,3 +57,13 @@ def teapot_scene(interp="normals", size=256):
         scene, name = default_scene(), "built-in torus (../shared absent)"
     scene = scene.replace(width=size, height=size, interp=interp)
     return scene, name
+
+
+def parse_repeats(doc: str, quick_help: str) -> tuple[int, bool]:
+    """(repeats, quick) from the command line: --quick for 5 rounds instead of 20."""
+    import argparse
+
+    parser = argparse.ArgumentParser(description=doc.split("\n")[0])
+    parser.add_argument("--quick", action="store_true", help=quick_help)
+    quick = parser.parse_args().quick
+    return (5 if quick else 20), quick

@@ -13,7 +13,6 @@ program: arguments + outputs + temporary buffers (the CPU has no allocator stati
 
 from __future__ import annotations
 
-import argparse
 import sys
 from pathlib import Path
 
@@ -25,7 +24,7 @@ import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
 import diffgz  # noqa: E402
-from _common import machine, teapot_scene, timed, timed_side_by_side  # noqa: E402
+from _common import machine, parse_repeats, teapot_scene, timed, timed_side_by_side  # noqa: E402
 from diffgz.scene import material  # noqa: E402
 
 SIGMA, GAMMA, K = 0.5, 0.01, 4
@@ -114,12 +113,9 @@ def error_table(repeats):
 
 
 def main():
-    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    parser.add_argument("--quick", action="store_true", help="256 only, 5 repeats")
-    args = parser.parse_args()
-    repeats = 5 if args.quick else 20
+    repeats, quick = parse_repeats(__doc__, "256 only, 5 repeats")
     print(f"diffgz soft render, float32, {machine()}; soft: sigma {SIGMA} px, gamma {GAMMA}, K {K}")
-    for size in (256,) if args.quick else (256, 512):
+    for size in (256,) if quick else (256, 512):
         name, results = cost_table(size, repeats)
         hard_ms = results[0][2]
         print(f"\n{name} at {size}x{size}")

@@ -83,7 +83,7 @@ def compact(fragments: Fragments, size: int | None = None) -> Fragments:
     for padding rows, which weigh 0).
 
     size: the static number of rows; None counts them (concrete fragments only) and rounds
-    up (``default_capacity``). Raises if there are more rows than ``size``. Compact a fixed
+    up (``padded_size``). Raises if there are more rows than ``size``. Compact a fixed
     raster once, then re-shade it.
     """
     if fragments.pixel is not None:
@@ -91,7 +91,7 @@ def compact(fragments: Fragments, size: int | None = None) -> Fragments:
     if size is None:
         if isinstance(fragments.weight, jax.core.Tracer):
             raise ValueError("compact() under jit needs a static size=")
-        size = default_capacity(int(_count_rows(fragments)))
+        size = padded_size(int(_count_rows(fragments)))
     return _compact(fragments, size)
 
 
@@ -212,10 +212,10 @@ def chunk_size(n_triangles: int, width: int, height: int, tile: int = DEFAULT_TI
     sphere at 256 x 256, whose triangles are large on screen, needs 21 a triangle) and at
     most MAX_CHUNK, so that the working set stays bounded whatever the scene."""
     n_tiles = -(-width // tile) * -(-height // tile)
-    return min(MAX_CHUNK, default_capacity(8 * n_triangles + 4 * n_tiles))
+    return min(MAX_CHUNK, padded_size(8 * n_triangles + 4 * n_tiles))
 
 
-def default_capacity(n: int) -> int:
+def padded_size(n: int) -> int:
     """A static size for n items: the next of 256, 288, 320, ... 448, 512, 576, ... (a power
     of two times 1 to 1.875 in eighths), so that similar sizes share one compiled program
     while at most 1/8 of the size is padding."""

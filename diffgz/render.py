@@ -22,7 +22,7 @@ from .raster import (
     DEFAULT_TILE,
     Fragments,
     count_rows,
-    default_capacity,
+    padded_size,
     list_rows,
     rasterize_hard,
     rasterize_soft,
@@ -153,7 +153,7 @@ def shade(fragments: Fragments, scene: Scene) -> jax.Array:
     if fragments.pixel is not None or scene.interp == "flat":
         return _shade(fragments, scene)
     H, W, K = fragments.tri.shape
-    sizes = [default_capacity(f * H * W) for f in LISTED_SIZES if f * H * W < H * W * K]
+    sizes = [padded_size(f * H * W) for f in LISTED_SIZES if f * H * W < H * W * K]
     branches = [functools.partial(_shade_rows, size=r) for r in sizes] + [_shade]
     level = sum((count_rows(fragments) > r).astype(jnp.int32) for r in sizes)
     return jax.lax.switch(level, branches, fragments, scene)

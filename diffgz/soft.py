@@ -17,7 +17,7 @@ Where three or more layers coincide exactly every T_k can be 0; a floor epsilon 
 then added to each T_k, fading in linearly as the mean transmittance sum_k D_k T_k /
 sum_k D_k falls below 1e-3 (0 above it: a continuous kink there), so that the weights stay
 defined and split the pixel by coverage. Elsewhere a fully hidden candidate weighs exactly
-0, and the compact layout (``raster.to_slots``) does not shade it.
+0, and the compact layout (``raster.compact``) does not shade it.
 
 The coverage is a documented equivalent of SoftRas's sigmoid(d / sigma): the same shape
 (1/2 on the edge, D(d) + D(-d) = 1), but exactly 0 beyond sigma outside and 1 beyond sigma
@@ -200,7 +200,7 @@ def aggregate(d, z_prime, valid, sigma, gamma):
     transmittance = [1 - jnp.minimum(o, 1) for o in occlusion]
     # The floor only where the candidates' mean transmittance is below FLOOR_BELOW (three
     # or more layers coincide): elsewhere a fully hidden fragment weighs exactly 0, so that
-    # compact fragments (``raster.to_slots``) leave it out.
+    # compact fragments (``raster.compact``) leave it out.
     sum_D = sum(D)
     visible = sum(D_k * T_k for D_k, T_k in zip(D, transmittance))
     mean_T = visible / jnp.where(sum_D > 0, sum_D, 1)
