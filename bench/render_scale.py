@@ -62,7 +62,11 @@ def case(triangles: int, size: int) -> dict:
         if name == "soft grad":  # a grad of an eager render is traced: one program either way
             fn = eqx.filter_jit(fn)
         t0 = time.perf_counter()
-        jax.block_until_ready(fn(scene))
+        try:
+            jax.block_until_ready(fn(scene))
+        except Exception as err:  # an older checkout may refuse (a capacity under jit)
+            out[name] = str(err).strip().splitlines()[0][:40]
+            continue
         first = time.perf_counter() - t0
         warm = []
         for _ in range(repeats):
@@ -118,12 +122,18 @@ def main():
                 if "error" in r:
                     print(f"{label[:10]:<10} {triangles:>9} {size:>5} failed: {r['error']}")
                     continue
-                cells = " ".join(f"{r[row][1]:>11.3f}" for row in ROWS)
+                cells = " ".join(f"{r[row][1]:>11.3f}" if isinstance(r[row], list) else f"{'failed':>11}"
+                                 for row in ROWS)  # fmt: skip
                 print(f"{label[:10]:<10} {triangles:>9} {size:>5} {cells} {r['peak_mb']:>8.0f} {r['base_mb']:>8.0f}")
             if len(results) == 2 and not any("error" in r for _, r in results):
-                (_, new), (_, old) = results
-                ratios = " ".join(f"{old[row][1] / new[row][1]:>10.2f}x" for row in ROWS)
+                (_, new), (old_label, old) = results
+                ratios = " ".join(f"{old[row][1] / new[row][1]:>10.2f}x"
+                                  if isinstance(old[row], list) and isinstance(new[row], list) else f"{'':>11}"
+                                  for row in ROWS)  # fmt: skip
                 print(f"{'speed-up':<10} {triangles:>9} {size:>5} {ratios}")
+                for row in ROWS:
+                    if not isinstance(old[row], list):
+                        print(f"{'':<10} {'':>9} {'':>5} {old_label}: {row} failed: {old[row]}")
 
 
 if __name__ == "__main__":

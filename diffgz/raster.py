@@ -63,6 +63,20 @@ class Fragments(eqx.Module):
     slots: bool = eqx.field(static=True, default=False)
 
 
+def no_fragments(width: int, height: int, K: int, dtype) -> Fragments:
+    """The fragments of a scene with no triangle: the background everywhere."""
+    shape = (height, width, K)
+    return Fragments(
+        tri=jnp.zeros(shape, jnp.int32),
+        weight=jnp.zeros(shape, dtype),
+        bary=jnp.zeros((*shape, 3), dtype),
+        depth=jnp.ones(shape, dtype),
+        background=jnp.ones((height, width), dtype),
+        truncated=jnp.zeros((), jnp.int32),
+        n_triangles=0,
+    )
+
+
 def _take_rows(flat, index, fill):
     """Rows ``index`` of ``flat`` (n, ...), where ``index`` == n marks a padding row: fill."""
     n = flat.shape[0]
@@ -386,6 +400,8 @@ def rasterize_hard(
     """
     T = screen.shape[0]
     dtype = screen.dtype
+    if T == 0:
+        return no_fragments(width, height, 1, dtype)
     fixed = jax.lax.stop_gradient(screen)  # the choice is discrete; bary carries gradients
     s = bin_triangles(fixed, in_front, width, height, tile)
     chunk = chunk or chunk_size(T, width, height, tile)
@@ -536,6 +552,8 @@ def rasterize_soft(screen, in_front, width: int, height: int, *, sigma, gamma, K
                    tile: int = DEFAULT_TILE, chunk: int | None = None) -> Fragments:  # fmt: skip
     """Soft-coverage rasterization: K dense fragments per pixel (``select_soft``, then
     ``soft_fragments`` evaluates the chosen K differentiably)."""
+    if screen.shape[0] == 0:
+        return no_fragments(width, height, K, screen.dtype)
     selection = select_soft(screen, in_front, width, height, sigma=sigma, K=K, tile=tile, chunk=chunk)
     return soft_fragments(screen, selection, sigma, gamma)
 

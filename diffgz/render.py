@@ -164,6 +164,9 @@ def _shade_rows(fragments: Fragments, scene: Scene, size: int) -> jax.Array:
 
 
 def _shade(fragments: Fragments, scene: Scene) -> jax.Array:
+    background = background_color(scene.background, scene.dtype)
+    if scene.mesh.positions.shape[0] == 0:  # no triangle: the background everywhere
+        return jnp.broadcast_to(background, (scene.height, scene.width, 3))
     scene = _unfolded(scene)
     N = image_normals(scene)
     light = (scene.material, scene.lights, scene.ambient)
@@ -179,7 +182,7 @@ def _shade(fragments: Fragments, scene: Scene) -> jax.Array:
         # Materialised: XLA would redo the gather and normalisation in every light and channel.
         N_pixel = materialized(jnp.stack(renormalize(interpolate_channels(N, fragments)), axis=-1))
         fragment_colors = shade_vertices(N_pixel, *light)
-    return compose(fragment_colors, fragments, background_color(scene.background, scene.dtype))
+    return compose(fragment_colors, fragments, background)
 
 
 def render(

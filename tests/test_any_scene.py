@@ -131,3 +131,21 @@ def test_vmap_and_jacfwd_over_geometry_and_material():
         # Channel c of the image depends on Kd[c] only.
         off = np.asarray(jac)[..., [0, 0, 1, 1, 2, 2], [1, 2, 0, 2, 0, 1]]
         assert np.all(off == 0) and np.any(np.asarray(jac)[..., 0, 0] > 0)
+
+
+@pytest.mark.parametrize("mode", ["hard", "soft"])
+def test_a_scene_with_no_triangle_is_its_background(mode):
+    scene = sphere_scene(4, 8, width=12, height=10)
+    empty = scene.replace(mesh=Mesh(jnp.zeros((0, 3, 3)), jnp.zeros((0, 3, 3))))
+    image = _check_jit_value_and_grad_zero(empty, mode)
+    assert image.shape == (10, 12, 3) and np.all(image == 0)  # the sphere scene's black
+    frags = diffgz.rasterize(empty, mode)
+    assert frags.n_triangles == 0 and np.all(np.asarray(frags.background) == 1)
+    np.testing.assert_array_equal(np.asarray(diffgz.shade(diffgz.compact(frags), empty)), image)
+
+
+def _check_jit_value_and_grad_zero(scene, mode):
+    (value, image), grads = _material_loss(scene, mode, 0.25)(scene.material.kd, scene.material.ks)
+    assert float(value) == pytest.approx(0.0625)
+    assert all(np.all(np.asarray(g) == 0) for g in grads)
+    return np.asarray(image)
