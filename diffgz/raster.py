@@ -125,8 +125,8 @@ _count_rows = eqx.filter_jit(count_rows)
 
 @eqx.filter_jit
 def _compact(fragments: Fragments, size: int) -> Fragments:
-    used = jnp.sum(_rows_used(fragments))
-    return eqx.error_if(list_rows(fragments, size), used > size, f"diffgz: more rows than compact(size={size})")
+    too_many = count_rows(fragments) > size
+    return eqx.error_if(list_rows(fragments, size), too_many, f"diffgz: more rows than compact(size={size})")
 
 
 def list_rows(fragments: Fragments, size: int) -> Fragments:
@@ -295,9 +295,10 @@ def select_top(fragments_of, n_chunks, n_pix: int, T: int, K: int, key_range=Non
     n_chunks may be traced. Ties go to the lower triangle index (the earlier triangle).
     Slots with no fragment hold T. Each of the K rounds keeps, per pixel, the best fragment
     below the previous round's, over every chunk: chunk 0 in straight-line code, evaluated
-    once for all rounds (most scenes need no other; XLA's CPU scatters run about half as
-    fast inside a loop), the others in a loop whose trip count is traced. spare: one more
-    round, returned as a (n_pix,) bool: the pixel had more than K fragments.
+    once for all rounds (most scenes need no other; XLA's CPU code runs several times slower
+    inside a loop), the others in a loop whose trip count is traced, evaluated again in
+    every round (the cost of soft mode on large scenes). spare: one more round, returned as
+    a (n_pix,) bool: the pixel had more than K fragments.
 
     key_range: None for exact float keys: a round is two visits, a scatter-max of the key and
     a scatter-min of the triangle among the fragments at that maximum (the hard z-buffer).
