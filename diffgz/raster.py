@@ -25,7 +25,7 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Float, Int
 
-from . import soft
+from . import kernel, soft
 from .safe import materialized, materialized_gradient
 
 DEFAULT_TILE = 4
@@ -160,7 +160,9 @@ class Bins(eqx.Module):
     """Per-triangle binning (all (T, ...) but ``total``): the implicit (triangle, tile) list.
 
     Pair p belongs to the triangle whose cumulative tile count ``ends`` first exceeds p; its
-    tiles run row by row over ``tile_span`` from ``tile_lo``. Triangles that draw nothing
+    tiles run row by row over ``tile_span`` from ``tile_lo``. Only the pixels of a tile inside
+    the triangle's box (``box_lo`` to ``box_hi``) are its fragments: a pixel centre outside
+    the box cannot be inside the triangle, and rounding must not say otherwise. Triangles that draw nothing
     (behind the eye, zero area, off screen, not finite) have no tiles.
     """
 
@@ -169,6 +171,8 @@ class Bins(eqx.Module):
     z: Array
     area2: Array  # (T,) twice the signed screen area
     valid: Array  # (T,) drawn at all: in front, not degenerate, touches the image
+    box_lo: Array  # (T, 2) int32 first pixel (x, y) of the bounding box of pixel centres
+    box_hi: Array  # (T, 2) int32 last pixel (x, y), inclusive
     tile_lo: Array  # (T, 2) first tile (tx, ty) of the pixel bounding box
     tile_span: Array  # (T, 2) number of tiles in x and y
     n_tiles: Array  # (T,) tiles touched (0 for invalid triangles)
@@ -209,7 +213,8 @@ def bin_triangles(screen, in_front, width, height, tile=DEFAULT_TILE, grow=0.0) 
         jnp.sum(n_tiles.astype(jnp.float32)) > MAX_PAIRS,
         f"diffgz: more than {MAX_PAIRS} (triangle, tile) pairs; render at a smaller size",
     )
-    return Bins(x, y, z, area2, valid, tile_lo, tile_span, n_tiles, ends, total)
+    box_lo, box_hi = lo.astype(jnp.int32), hi.astype(jnp.int32)
+    return Bins(x, y, z, area2, valid, box_lo, box_hi, tile_lo, tile_span, n_tiles, ends, total)
 
 
 def count_pairs(screen, in_front, width: int, height: int, tile: int = DEFAULT_TILE, grow=0.0):
@@ -266,6 +271,11 @@ class Pairs(NamedTuple):
     ox: Array
     oy: Array
     live: Array
+
+    def in_box(self, s: Bins, px, py):
+        """Whether pixels (px, py) (one row per pair) lie in their triangle's box."""
+        lo, hi = s.box_lo[self.tri], s.box_hi[self.tri]
+        return (px >= lo[:, :1]) & (px <= hi[:, :1]) & (py >= lo[:, 1:]) & (py <= hi[:, 1:])
 
 
 def _chunk_pairs(s: Bins, start, chunk: int, tile: int) -> Pairs:
@@ -410,7 +420,8 @@ def rasterize_hard(
     n_pix = width * height
 
     def fragments_of(i):
-        tri, ox_i, oy_i, live = _chunk_pairs(s, i * chunk, chunk, tile)
+        pairs = _chunk_pairs(s, i * chunk, chunk, tile)
+        tri, ox_i, oy_i, live = pairs
         ox, oy = ox_i.astype(dtype), oy_i.astype(dtype)
         A, B, E0 = _edges(s, tri, ox, oy)
         top_left = (A > 0) | ((A == 0) & (B > 0))
@@ -430,13 +441,19 @@ def rasterize_hard(
         z = z0[:, None] + zx[:, None] * fdx + zy[:, None] * fdy
         px = ox_i[:, None] + dx
         py = oy_i[:, None] + dy
-        keep = inside & live[:, None] & (px < width) & (py < height) & (z < 1)
+        keep = inside & live[:, None] & pairs.in_box(s, px, py) & (z < 1)
         # The z-buffer as a top-1 of -z: the least depth wins, and among equal depths the
         # earliest triangle (the sequential strict-< rule leaves exactly that one).
         pix = jnp.where(keep, py * width + px, n_pix)
         return pix.ravel(), -z.ravel(), jnp.broadcast_to(tri[:, None], pix.shape).ravel()
 
-    winner = select_top(fragments_of, _pair_chunks(s, chunk), n_pix, T, 1).reshape(height, width)
+    def by_jax(_):
+        return select_top(fragments_of, _pair_chunks(s, chunk), n_pix, T, 1)[:, 0]
+
+    def by_kernel(s):
+        return kernel.zbuffer(s, width, height, tile)
+
+    winner = kernel.on_cpu(by_kernel, by_jax, s).reshape(height, width)
     covered = winner < T
     bary = barycentrics(screen, winner, width, height)
     depth = jnp.where(covered, jnp.sum(bary * screen[..., 2][jnp.minimum(winner, T - 1)], axis=-1), 1)
@@ -486,19 +503,27 @@ def select_soft(screen, in_front, width: int, height: int, *, sigma, K: int,
     n_pix = width * height
 
     def fragments_of(i):
-        tri, ox_i, oy_i, live = _chunk_pairs(s, i * chunk, chunk, tile)
+        pairs = _chunk_pairs(s, i * chunk, chunk, tile)
+        tri, ox_i, oy_i, live = pairs
         # Each pair's set-up gathered once: XLA would otherwise redo the gathers for every
         # pixel of the tile.
         pair = materialized(jax.tree_util.tree_map(lambda a: a[tri][:, None], setup))
         px, py = ox_i[:, None] + dx, oy_i[:, None] + dy
         d, _, z, ok = soft.soft_terms(pair, px.astype(dtype), py.astype(dtype))
         key = soft.selection_key(d, soft.inverse_depth(z, near, far), sigma)
-        keep = live[:, None] & ok & (d > -reach) & (px < width) & (py < height) & (z >= 0) & (z < 1)
+        keep = live[:, None] & ok & (d > -reach) & pairs.in_box(s, px, py) & (z >= 0) & (z < 1)
         pix = jnp.where(keep, py * width + px, n_pix)
         return pix.ravel(), key.ravel(), jnp.broadcast_to(tri[:, None], pix.shape).ravel()
 
-    chosen, more = select_top(fragments_of, _pair_chunks(s, chunk), n_pix, T, K,
-                              key_range=soft.KEY_RANGE, spare=True)  # fmt: skip
+    def by_jax(*_):
+        return select_top(fragments_of, _pair_chunks(s, chunk), n_pix, T, K,
+                          key_range=soft.KEY_RANGE, spare=True)  # fmt: skip
+
+    def by_kernel(s, setup, near, far, sigma, reach):
+        best = kernel.soft_candidates(s, setup, near, far, sigma, reach, K, width, height)
+        return best[:, :K], best[:, K] < T
+
+    chosen, more = kernel.on_cpu(by_kernel, by_jax, s, setup, near, far, jax.lax.stop_gradient(sigma), reach)
     truncated = jnp.sum(more).astype(jnp.int32)
     return SoftSelection(chosen.reshape(height, width, K), s.valid, truncated)
 

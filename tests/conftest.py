@@ -25,6 +25,21 @@ def _fresh_jax_caches():
     jax.clear_caches()
 
 
+@pytest.fixture
+def pure_jax():
+    """Runs the test on the rasterizer's pure-JAX path (as on a GPU, or without Numba)
+    instead of the compiled CPU kernels (diffgz.kernel). The choice is made when tracing, so
+    JAX's caches are emptied before and after."""
+    from diffgz import kernel
+
+    was = kernel.available
+    kernel.available = False
+    jax.clear_caches()
+    yield
+    kernel.available = was
+    jax.clear_caches()
+
+
 def require_shared():
     if not (HW4 / "pot4.asc").is_file() or not SCENES.is_dir():
         pytest.skip(f"course data not found at {SHARED} (../shared beside the project root)")

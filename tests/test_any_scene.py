@@ -54,7 +54,7 @@ def test_peers_sphere_under_jit_value_and_grad(sphere, mode):
     assert 0.56 < covered < 0.58  # PEERS.md: 57.2%
 
 
-def test_pairs_past_the_first_chunk_are_visited(sphere):
+def test_pairs_past_the_first_chunk_are_visited(sphere, pure_jax):
     """A chunk far smaller than the pair list: the loop with a traced trip count draws the
     same fragments as one straight-line step, under jit, grad and vmap."""
     ref = diffgz.rasterize(sphere)

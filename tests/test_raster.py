@@ -53,8 +53,8 @@ def run(screen, width, height, tile=4, chunk=None, in_front=None):
 
 
 @pytest.mark.parametrize("seed", range(6))
-@pytest.mark.parametrize("tile, chunk", [(4, None), (8, None), (4, 7)])
-def test_matches_all_pairs_model_on_exact_grid(seed, tile, chunk):
+@pytest.mark.parametrize("tile, chunk, path", [(4, None, "kernel"), (8, None, "kernel"), (4, None, "jax"), (4, 7, "jax")])
+def test_matches_all_pairs_model_on_exact_grid(seed, tile, chunk, path, request):
     """Vertices on a 1/8-pixel grid: edge functions are exact in float32, so many samples lie
     exactly on edges and the tie rule is exercised; depths are constant per triangle with
     repeats, so the earlier-wins rule is too."""
@@ -64,6 +64,8 @@ def test_matches_all_pairs_model_on_exact_grid(seed, tile, chunk):
     z = rng.choice([0.2, 0.4, 0.6], size=(T, 1, 1)) * np.ones((1, 3, 1))
     screen = np.concatenate([xy, z], axis=-1)
     screen[5] = screen[4]  # a coincident pair: the earlier must win
+    if path == "jax":
+        request.getfixturevalue("pure_jax")
     # chunk 7: the pairs visited over many loop steps, a triangle's tiles split across them.
     frags = run(screen, W, H, tile=tile, chunk=chunk)
     np.testing.assert_array_equal(np.asarray(frags.tri[..., 0]), brute_force(screen, W, H))
@@ -119,7 +121,10 @@ def test_behind_eye_and_far_triangles_are_skipped():
     assert np.all(np.asarray(run([far], 12, 12).tri) == 1)
 
 
-def test_offscreen_and_huge_triangles():
+@pytest.mark.parametrize("path", ["kernel", "jax"])
+def test_offscreen_and_huge_triangles(path, request):
+    if path == "jax":
+        request.getfixturevalue("pure_jax")
     screen = [
         [(-50, -50, 0.3), (-40, -50, 0.3), (-50, -40, 0.3)],  # entirely off screen
         [(-1e7, -1e7, 0.6), (1e7, -1e7, 0.6), (0, 1e7, 0.6)],  # covers everything
@@ -128,7 +133,7 @@ def test_offscreen_and_huge_triangles():
     assert np.all(np.asarray(frags.tri) == 1)
 
 
-def test_chunk_size_changes_nothing_and_is_checked():
+def test_chunk_size_changes_nothing_and_is_checked(pure_jax):
     """The pair list is visited in loop steps of ``chunk`` pairs: any chunk gives the same
     fragments, under jit included (a traced trip count); chunk and tile are checked."""
     from diffgz.presets import default_scene
