@@ -107,7 +107,7 @@ def diffgz_calls(scene, target):
 
         return jax.value_and_grad(loss, argnums=(0, 1))(s.material.kd, s.material.ks)
 
-    jit = eqx.filter_jit
+    jit = jax.jit  # what a user writes; a scene is a pytree
     return {(mode, kind): (jit(lambda s, m=mode, f=f: f(s, m)), (scene,))
             for mode in ("hard", "soft") for kind, f in (("fwd", fwd), ("grad", value_and_grad))}  # fmt: skip
 

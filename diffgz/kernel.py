@@ -153,10 +153,24 @@ if numba is not None:
             il0, il1, il2 = inv_length2[0, t], inv_length2[1, t], inv_length2[2, t]
             ia = inv_area2[t]
             z0, dz1, dz2 = z[0, t], z[1, t] - z[0, t], z[2, t] - z[0, t]
+            # A pixel whose barycentric b_k puts it farther than reach outside edge k's line
+            # is farther than reach from the triangle: skipped before the distances. The
+            # margin is far above the rounding of b_k, so the choice is the same.
+            size = max(abs(ex0), abs(ey0), abs(ex1), abs(ey1), abs(ex2), abs(ey2))
+            margin = 1e-3 + 1e-5 * (size + reach)
+            height2 = 1.0 / abs(float(ia))  # |2 area|: b_k |2 area| / |e_k| is the line distance
+            cut0 = -(reach + margin) * np.sqrt(float(il0) * height2 * height2) ** -1 if il0 > 0 else -np.inf
+            cut1 = -(reach + margin) * np.sqrt(float(il1) * height2 * height2) ** -1 if il1 > 0 else -np.inf
+            cut2 = -(reach + margin) * np.sqrt(float(il2) * height2 * height2) ** -1 if il2 > 0 else -np.inf
             for py in range(box_lo[t, 1], box_hi[t, 1] + 1):
                 fy = offsets[py]
                 for px in range(box_lo[t, 0], box_hi[t, 0] + 1):
                     fx = offsets[px]
+                    b0 = (ex0 * (fy - ya0) - ey0 * (fx - xa0)) * ia
+                    b1 = (ex1 * (fy - ya1) - ey1 * (fx - xa1)) * ia
+                    b2 = (ex2 * (fy - ya2) - ey2 * (fx - xa2)) * ia
+                    if b0 < cut0 or b1 < cut1 or b2 < cut2:
+                        continue
                     b0, s0 = _soft_edge(xa0, ya0, ex0, ey0, il0, ia, fx, fy, zero, one)
                     b1, s1 = _soft_edge(xa1, ya1, ex1, ey1, il1, ia, fx, fy, zero, one)
                     b2, s2 = _soft_edge(xa2, ya2, ex2, ey2, il2, ia, fx, fy, zero, one)
@@ -194,7 +208,6 @@ def zbuffer(bins, width: int, height: int, tile: int):
     """The hard z-buffer's winners (H * W,) int32 (T where nothing is drawn) of binned
     triangles (``raster.Bins``), as ``raster.rasterize_hard``'s pure-JAX path finds them."""
     T = bins.x.shape[0]
-    dtype = bins.x.dtype
     size = max(width, height) + tile
 
     def run(*args):
@@ -239,3 +252,19 @@ def soft_candidates(bins, setup, near, far, sigma, reach, K: int, width: int, he
     return _callback(run, result, *args)
 
 
+
+
+def nonzero(mask, size: int, fill: int):
+    """``jnp.nonzero(mask, size=size, fill_value=fill)[0]`` of a flat bool mask, int32: on the
+    CPU a NumPy call (XLA's CPU code lists them several times more slowly, by a cumulative
+    sum and a scatter)."""
+
+    def by_numpy(m):
+        index = np.flatnonzero(np.asarray(m))[:size].astype(np.int32)
+        return np.concatenate([index, np.full(size - index.size, fill, np.int32)])
+
+    def by_jax(m):
+        return jnp.nonzero(m, size=size, fill_value=fill)[0].astype(jnp.int32)
+
+    result = jax.ShapeDtypeStruct((size,), jnp.int32)
+    return on_cpu(lambda m: _callback(by_numpy, result, m), by_jax, mask)

@@ -135,7 +135,7 @@ def list_rows(fragments: Fragments, size: int) -> Fragments:
     H, W, K = fragments.tri.shape
     used = _rows_used(fragments)
     n_rows = used.shape[0]  # H * W pixels, or H * W * K slots
-    (index,) = jnp.nonzero(used, size=size, fill_value=n_rows)
+    index = kernel.nonzero(used, size, n_rows)
 
     def take(a, fill):
         per_row = a.reshape(n_rows, 1, *a.shape[3:]) if K > 1 else a.reshape(n_rows, *a.shape[2:])

@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import functools
 
-import equinox as eqx
 import jax
 import jax.numpy as jnp
 
@@ -103,7 +102,10 @@ def _fragments(scene: Scene, mode, sigma, gamma, K, tile, chunk) -> Fragments:
     return rasterize_soft(screen, in_front, sigma=sigma, gamma=gamma, K=K, **size)
 
 
-_rasterize = eqx.filter_jit(_fragments)
+# jax.jit rather than eqx.filter_jit: a scene is a pytree whose static fields are hashable,
+# and jax.jit's dispatch costs microseconds where filter_jit's costs about a millisecond.
+_STATIC = ("mode", "K", "tile", "chunk")
+_rasterize = jax.jit(_fragments, static_argnames=_STATIC)
 
 
 def rasterize(
@@ -128,7 +130,7 @@ def rasterize(
     """
     sigma, gamma, K = _raster_args(scene, mode, sigma, gamma, K)
     _check_tile(tile, chunk)
-    return _rasterize(scene, mode, sigma, gamma, K, tile, chunk)
+    return _rasterize(scene, mode=mode, sigma=sigma, gamma=gamma, K=K, tile=tile, chunk=chunk)
 
 
 # Dense fragments are shaded as listed rows (``raster.list_rows``) at the first of these
@@ -136,7 +138,7 @@ def rasterize(
 LISTED_SIZES = (3 / 8, 3 / 4, 3 / 2)
 
 
-@eqx.filter_jit
+@jax.jit
 def shade(fragments: Fragments, scene: Scene) -> jax.Array:
     """The float image (H, W, 3) in [0, 1] from fragments and the scene's shading inputs.
 
@@ -203,10 +205,10 @@ def render(
     """
     sigma, gamma, K = _raster_args(scene, mode, sigma, gamma, K)
     _check_tile(tile, chunk)
-    return _render(scene, mode, sigma, gamma, K, tile, chunk)
+    return _render(scene, mode=mode, sigma=sigma, gamma=gamma, K=K, tile=tile, chunk=chunk)
 
 
-@eqx.filter_jit
+@functools.partial(jax.jit, static_argnames=_STATIC)
 def _render(scene: Scene, mode, sigma, gamma, K, tile, chunk):
     return shade(_fragments(scene, mode, sigma, gamma, K, tile, chunk), scene)
 

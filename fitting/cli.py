@@ -3,13 +3,15 @@
     python -m fitting fit [SCENE.json] --target IMG [--target IMG2[@SCENE2.json] ...]
         [--fit kd,ks,ka,spec,lights,ambient] [--init kd=0.3,ks=0.8,spec=5]
         [--solver lm|gn|dogleg|bfgs|adam] [--mode hard|soft] [--mask all|foreground]
-        [--gauge refuse|fix|report] [--encoding auto|hw4|linear] [--out result.json]
+        [--gauge refuse|fix|report] [--encoding auto|hw4|linear] [--starts N] [--out result.json]
     python -m fitting report [--out DIR] [--quick]
     python -m fitting stability          # the numerical stability suite and the stiff fits
 
 With no scene, ``fit`` runs the built-in demo: the package's torus scene against its own
 8-bit render, from kd=0.3, ks=0.8, ka=0.3, spec=5. Errors print one line and exit 1
-(bad arguments: 2).
+(bad arguments: 2). A fit that did not converge (stopped at max steps, held by a bound, an
+rmse far above the targets' quantisation noise, a degenerate corner) still writes its
+result, says why, and exits 3.
 """
 
 from __future__ import annotations
@@ -23,6 +25,7 @@ from diffgz.cli import OneLineParser, dispatch
 
 DEMO_INIT = "kd=0.3,ks=0.8,ka=0.3,spec=5"
 DEMO_FIT = "ka,kd,ks,spec"
+NOT_CONVERGED = 3  # exit status of a fit that ran but did not converge
 RESIDUAL_GAIN = 10  # residual image: 0.5 + gain * (render - target), per channel
 
 
@@ -44,6 +47,8 @@ def _parser():
     p.add_argument("--sigma", type=float, default=0.5, help="soft mode: coverage blur, pixels")
     p.add_argument("--gamma", type=float, default=0.01, help="soft mode: depth temperature")
     p.add_argument("--max-steps", type=int, default=None)
+    p.add_argument("--starts", type=int, default=1,
+                   help="fit from N starts (--init first, then a Latin hypercube over the ranges); keep the best")
     p.add_argument("--float64", action="store_true", help="fit in float64 (default float32)")
     p.add_argument("--out", default="result.json", help="result .json; the render and residual go beside it")
     p.add_argument("--quiet", action="store_true", help="no per-iteration progress")
@@ -68,7 +73,7 @@ def _fit(args) -> int:
 
     from .errors import FitError
     from .problem import build_problem, synthetic_target
-    from .solve import solve
+    from .solve import solve, solve_starts
 
     dtype = jnp.float64 if args.float64 else jnp.float32
     out = Path(args.out)
@@ -102,7 +107,15 @@ def _fit(args) -> int:
         print(note)
     print(f"fitting {len(problem.q0)} values ({', '.join(problem.spec.names)}) to {problem.n_residuals} residuals, "
           f"{args.solver}, {args.mode} mode, {np.dtype(dtype).name}; compiling...")  # fmt: skip
-    result = solve(problem, args.solver, max_steps=args.max_steps, progress=not args.quiet)
+    if args.starts < 1:
+        raise FitError(f"--starts {args.starts}: expected a positive number of starts")
+    if args.starts == 1:
+        result = solve(problem, args.solver, max_steps=args.max_steps, progress=not args.quiet)
+    else:
+        result, runs = solve_starts(problem, args.starts, args.solver, max_steps=args.max_steps)
+        for k, r in enumerate(runs):
+            mark = "  <- best" if r is result else ""
+            print(f"  start {k}: loss {r.loss:.6e}, rmse {r.rmse:.3e}, {'converged' if r.converged else 'not converged'}{mark}")
     print(f"{result.message}: {result.iterations} iterations, loss {result.loss:.6e}, rmse {result.rmse:.3e}, "
           f"{result.wall_s:.3f} s after {result.compile_s:.2f} s compiling")  # fmt: skip
     print(result.table())
@@ -121,6 +134,9 @@ def _fit(args) -> int:
                         "residual_encoding": f"0.5 + {RESIDUAL_GAIN} * (render - target)"}  # fmt: skip
     out.write_text(json.dumps(record, indent=1, allow_nan=False, default=_json_default))
     print(f"wrote {out}, {render_path}, {residual_path} ({time.perf_counter() - t0:.1f} s in all)")
+    if not result.converged:
+        print(f"NOT CONVERGED (exit {NOT_CONVERGED}): {result.message}", file=sys.stderr)
+        return NOT_CONVERGED
     return 0
 
 

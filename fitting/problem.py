@@ -49,6 +49,15 @@ class Problem:
     K: int
     sources: tuple  # where each target came from
     encodings: tuple
+    noises: tuple = ()  # each target's quantisation noise (``Target.noise``; None: unknown)
+
+    @property
+    def noise_floor(self) -> float | None:
+        """The rmse that quantisation alone leaves (the largest over the views), or None
+        where a target's noise is unknown (float arrays)."""
+        if not self.noises or any(n is None for n in self.noises):
+            return None
+        return max(self.noises)
 
     @property
     def n_residuals(self) -> int:
@@ -139,7 +148,8 @@ def build_problem(
         masks.append(jnp.asarray(covered[..., None], dtype))
     data = Data(tuple(scenes), tuple(frags), tuple(images), tuple(masks))
     return Problem(spec, data, q0, mode, sigma, gamma, K,
-                   tuple(t.source for t in targets), tuple(t.encoding for t in targets))  # fmt: skip
+                   tuple(t.source for t in targets), tuple(t.encoding for t in targets),
+                   tuple(t.noise for t in targets))  # fmt: skip
 
 
 def _init_names(spec: ParamSpec) -> set:

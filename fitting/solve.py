@@ -216,6 +216,14 @@ def solve(
     corner = _degenerate_corner(spec, q, ident)
     if corner:
         converged, message = False, corner
+    elif converged:  # a stop where no step helps is not yet an answer
+        wrong = _above_noise(problem, history[-1]["rmse"])
+        if at_edge(spec, q).any():  # only then is the gradient needed (one more compile)
+            # In q, not u: at a saturated sigmoid the gradient in u is 0 in floating point.
+            g_q = jax.grad(lambda q_, d: 0.5 * jnp.sum(problem.residual(q_, d) ** 2))(jnp.asarray(q, dtype), data)
+            wrong = _pushing_out(spec, q, np.asarray(g_q, float)) or wrong
+        if wrong:
+            converged, message = False, wrong
     result = FitResult(
         problem=problem, solver=solver, q=q, params={}, stderr={}, meaningful={}, loss=loss,
         rmse=math.sqrt(2 * loss / max(n_res, 1)), iterations=it, converged=converged, message=message,
@@ -253,6 +261,38 @@ def _degenerate_corner(spec, q, ident) -> str | None:
     return (f"stopped in a degenerate corner: {', '.join(at)} at the edge of the range, where "
             f"{', '.join(lost) or 'other parameters'} barely change the image; a local minimum, not the "
             "solution: start elsewhere")  # fmt: skip
+
+
+NOISE_FACTOR = 10  # an rmse this many times the target's quantisation noise is not a fit
+
+
+def _pushing_out(spec, q, g) -> str | None:
+    """Components at the edge of their range (g: the loss's gradient in q) whose loss still
+    falls outwards (the bound holds the fit, not the data) or falls inwards (the fit is stuck
+    where the range's transform is flat, though the data pull it in)."""
+    edge = at_edge(spec, q)
+    outwards = ((q > 0.5) & (g < 0)) | ((q < 0.5) & (g > 0))
+    inwards = ((q > 0.5) & (g > 0)) | ((q < 0.5) & (g < 0))
+    parts = []
+    for mask, why in ((edge & outwards, "the loss still falls outwards: the bound holds the fit, not the data "
+                                        "(the scene, its lights or the target do not match; try --mask foreground)"),
+                      (edge & inwards, "the loss falls inwards, but the range's transform is flat there: the "
+                                       "fit is stuck (start elsewhere: other --init values or --starts)")):  # fmt: skip
+        if mask.any():
+            names = ", ".join(f"{spec.components[j]} = {q[j]:.4g}" for j in np.flatnonzero(mask))
+            parts.append(f"{names} at the edge of the range; {why}")
+    return "not converged: " + "; ".join(parts) if parts else None
+
+
+def _above_noise(problem, rmse) -> str | None:
+    """An rmse far above the quantisation noise of 8- or 16-bit targets: a local minimum or
+    a model that cannot reach the target (float targets have no known noise: no test)."""
+    floor = problem.noise_floor
+    if not floor or rmse <= NOISE_FACTOR * floor:
+        return None
+    return (f"not converged: rmse {rmse:.3e} is {rmse / floor:.0f} times the targets' quantisation noise "
+            f"({floor:.2e}): a local minimum or a scene that cannot match the target (try other "
+            "--init values or --starts, or check the scene)")  # fmt: skip
 
 
 def _entry(it, t, loss, n_res, q, truth):
@@ -317,3 +357,40 @@ def _nan_to_none(tree):
     if isinstance(tree, list):
         return [_nan_to_none(v) for v in tree]
     return None if isinstance(tree, float) and not math.isfinite(tree) else tree
+
+
+# Where extra starts of ``solve_starts`` draw each kind of component from (q units); the
+# others (camera, fov, directions) keep the given start.
+START_RANGES = {"unit": (0.05, 0.95), "colour": (0.05, 1.5), "log": (1.0, 100.0)}
+
+
+def start_points(problem, n: int, seed: int = 0) -> list:
+    """n starting q: the problem's own q0 first, then n - 1 drawn in START_RANGES (spec on a
+    log scale), stratified so that each component's draws cover its range evenly."""
+    rng = np.random.default_rng(seed)
+    q0 = np.asarray(problem.q0, float)
+    m = n - 1
+    # Latin hypercube: column j puts one of the m starts in each of m strata of [0, 1).
+    strata = np.stack([rng.permutation(m) for _ in range(q0.size)], axis=1) if m else np.zeros((0, q0.size))
+    u = (strata + rng.uniform(size=strata.shape)) / max(m, 1)
+    points = [q0]
+    for k in range(m):
+        q, i = q0.copy(), 0
+        for f in problem.spec.fields:
+            if f.kind in START_RANGES:
+                lo, hi = START_RANGES[f.kind]
+                t = u[k, i : i + f.size]
+                q[i : i + f.size] = lo * (hi / lo) ** t if f.kind == "log" else lo + t * (hi - lo)
+            i += f.size
+        points.append(q)
+    return points
+
+
+def solve_starts(problem, starts: int, solver: str = "lm", *, seed: int = 0, progress=None, **options):
+    """``solve`` from ``start_points(problem, starts)``; returns (the result of least loss,
+    every result in start order). A converged result is preferred to a lower loss that did
+    not converge only when their losses agree to 1e-6 relative."""
+    results = [solve(dataclasses.replace(problem, q0=q), solver, progress=progress, **options)
+               for q in start_points(problem, starts, seed)]  # fmt: skip
+    best = min(results, key=lambda r: (r.loss * (1 - 1e-6 * r.converged), not r.converged))
+    return best, results

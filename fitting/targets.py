@@ -31,6 +31,16 @@ class Target:
     encoding: str  # hw4, linear or float
     bits: int | None  # 8 or 16 for files and integer arrays
 
+    @property
+    def noise(self) -> float | None:
+        """The standard deviation of the quantisation error (a uniform error over one bin,
+        step / sqrt(12)): an 8-bit HW4 display's bin is 16 / 4095 wide, a linear image's
+        1 / (2^bits - 1); None for float targets (noise unknown)."""
+        if self.bits is None:
+            return None
+        step = 16 / MAX_INTENSITY if self.encoding == "hw4" else 1 / (2**self.bits - 1)
+        return step / 12**0.5
+
 
 def decode(values: np.ndarray, encoding: str = "auto", source: str = "<array>") -> Target:
     """An (H, W, 3) image array to a Target: integers through ``encoding``, floats as given.

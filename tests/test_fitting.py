@@ -301,3 +301,73 @@ def test_an_interrupted_fit_keeps_its_work():
     assert result.iterations == 3 and len(result.history) == 4
     assert "interrupted after iteration 3" in result.message and not result.converged
     np.testing.assert_allclose(result.q, result.history[-1]["q"], rtol=1e-6)
+
+
+TEAPOT_TRUTH = {"kd": 0.7, "ks": 0.3, "spec": 32.0}
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("fit, init", [("kd", "kd=0.01"), ("kd", "kd=0"), ("kd", "kd=1"), ("ks", "ks=0"),
+                                       ("spec", "spec=1"), ("spec", "spec=1000")])  # fmt: skip
+def test_a_wrong_fit_never_says_converged(fit, init):
+    """The course's teapot image from far starts (issue 13's cases): a fit either reaches the
+    truth or reports converged = False, with a reason; kd from 0.01 used to end at kd = 1 and
+    say "converged"."""
+    scene, target = reference()
+    problem = build_problem(scene, target, fit, init)
+    result = solve(problem, "lm", uncertainty=False)
+    value = np.asarray(result.params["material"][fit], float)
+    right = np.all(np.abs(value - TEAPOT_TRUTH[fit]) <= 0.01 * TEAPOT_TRUTH[fit])
+    assert right or not result.converged, (value, result.message)
+    if not result.converged:
+        assert result.message.startswith(("not converged", "stopped")), result.message
+
+
+def test_noise_floor_and_the_bound_check():
+    """The quantisation noise of an 8-bit HW4 target is 16 / 4095 / sqrt(12) per channel; a
+    component at an edge whose loss falls outwards is named; a float target has no floor."""
+    from fitting.solve import _pushing_out
+
+    scene, target = reference()
+    problem = build_problem(scene, target, "kd", "kd=0.5")
+    assert problem.noise_floor == pytest.approx(16 / 4095 / 12**0.5)
+    float_problem = build_problem(scene, np.zeros((256, 256, 3)), "kd", "kd=0.5")
+    assert float_problem.noise_floor is None
+    spec = problem.spec
+    q = np.array([1.0, 0.5, 1e-5])
+    message = _pushing_out(spec, q, np.array([-1.0, -1.0, 1.0]))  # at 1 falling upwards, at 0 downwards
+    assert "kd[r] = 1" in message and "kd[b] = 1e-05" in message and "kd[g]" not in message
+    assert "falls outwards" in message and "inwards" not in message
+    message = _pushing_out(spec, q, np.array([1.0, -1.0, -1.0]))  # the data pull both inwards
+    assert "fit is stuck" in message and "outwards" not in message and "kd[g]" not in message
+    assert _pushing_out(spec, np.array([0.9, 0.5, 0.2]), np.array([-1.0, 1.0, 1.0])) is None  # none at an edge
+
+
+def test_start_points_cover_the_ranges():
+    from fitting.solve import start_points
+
+    scene, target = reference()
+    problem = build_problem(scene, target, "kd,spec", "kd=0.3,spec=5")
+    points = start_points(problem, 9)
+    assert len(points) == 9 and np.array_equal(points[0], problem.q0)
+    kd_r, spec = np.array([p[0] for p in points[1:]]), np.array([p[3] for p in points[1:]])
+    assert np.all((kd_r > 0.05) & (kd_r < 0.95)) and np.all((spec > 1) & (spec < 100))
+    # one start in each eighth of the range: stratified
+    assert sorted(np.floor((kd_r - 0.05) / 0.9 * 8).astype(int)) == list(range(8))
+    assert sorted(np.floor(np.log(spec) / np.log(100) * 8).astype(int)) == list(range(8))
+
+
+@pytest.mark.slow
+def test_cli_wrong_fit_exits_3_and_multistart_finds_the_answer(tmp_path):
+    """The README's trap (kd from 0.01 ends at kd = 1) exits 3, says why and still writes
+    its result; with --starts 4 the best start is the right answer, and it exits 0."""
+    require_shared()
+    common = [str(SCENES / "pot4.cam.p.json"), "--target", str(HW4 / "pot4.cam.p.ppm"), "--fit", "kd", "--quiet"]
+    p = run_cli("fit", *common, "--init", "kd=0.01", "--out", str(tmp_path / "a.json"))
+    assert p.returncode == 3, p.stdout + p.stderr
+    assert "NOT CONVERGED" in p.stderr and "kd[r] = 1, kd[g] = 1, kd[b] = 1 at the edge of the range" in p.stderr
+    assert json.loads((tmp_path / "a.json").read_text())["converged"] is False
+    p = run_cli("fit", *common, "--init", "kd=0.01", "--starts", "4", "--out", str(tmp_path / "b.json"))
+    assert p.returncode == 0, p.stdout + p.stderr
+    assert p.stdout.count("  start ") == 4 and "<- best" in p.stdout
+    np.testing.assert_allclose(json.loads((tmp_path / "b.json").read_text())["params"]["material"]["kd"], 0.7, atol=0.005)
