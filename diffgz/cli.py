@@ -36,8 +36,18 @@ def dispatch(parser, run, argv, name: str) -> int:
         return 1
 
 
+def package_version() -> str:
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("diffgz")
+    except PackageNotFoundError:  # a source tree that was not installed
+        return "unknown (not installed)"
+
+
 def _parser():
     parser = OneLineParser(prog="diffgz", description="Differentiable CSCI 580 Gz (HW4) renderer in JAX.")
+    parser.add_argument("--version", action="version", version=f"diffgz {package_version()}")
     commands = parser.add_subparsers(dest="command", parser_class=OneLineParser)
     p = commands.add_parser("render", help="render a scene file (or the built-in default) to an image")
     p.add_argument("scene", nargs="?", help="scene .json (default: the built-in torus scene)")

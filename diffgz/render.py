@@ -8,6 +8,7 @@ is their composition. With fixed geometry, rasterize once and re-shade.
 from __future__ import annotations
 
 import functools
+import numbers
 
 import jax
 import jax.numpy as jnp
@@ -69,6 +70,10 @@ def _raster_args(scene: Scene, mode: str, sigma, gamma, K):
     as arrays of the scene's dtype in soft mode (traced, so that a sweep compiles once)."""
     if mode not in MODES:
         raise DiffgzError(f"unknown mode {mode!r}: expected one of {', '.join(MODES)}")
+    for name in ("width", "height"):
+        value = getattr(scene, name)
+        if isinstance(value, bool) or not isinstance(value, numbers.Integral) or value < 1:
+            raise DiffgzError(f"scene {name} must be a positive integer, got {value!r}")
     if mode == "hard":
         return None, None, 1
     if isinstance(K, bool) or not isinstance(K, int) or K < 1:

@@ -21,7 +21,7 @@ import sys
 import time
 from pathlib import Path
 
-from diffgz.cli import OneLineParser, dispatch
+from diffgz.cli import OneLineParser, package_version, dispatch
 
 DEMO_INIT = "kd=0.3,ks=0.8,ka=0.3,spec=5"
 DEMO_FIT = "ka,kd,ks,spec"
@@ -31,6 +31,7 @@ RESIDUAL_GAIN = 10  # residual image: 0.5 + gain * (render - target), per channe
 
 def _parser():
     parser = OneLineParser(prog="python -m fitting", description="Fit diffgz materials and lights to images.")
+    parser.add_argument("--version", action="version", version=f"fitting (diffgz) {package_version()}")
     commands = parser.add_subparsers(dest="command", parser_class=OneLineParser)
     p = commands.add_parser("fit", help="fit a scene's material and/or lights to target images")
     p.add_argument("scene", nargs="?", help="scene .json (default: the built-in demo)")

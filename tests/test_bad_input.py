@@ -186,3 +186,36 @@ def test_cli_bad_argument_is_one_line(capsys):
         main(["render", "--interp", "phong"])
     assert exit_.value.code == 2
     assert "invalid choice: 'phong'" in _one_line_error(capsys)
+
+
+def test_a_scene_of_no_pixels_is_refused():
+    import diffgz
+    from diffgz.errors import DiffgzError
+    from diffgz.presets import default_scene
+
+    scene = default_scene(8, 8)
+    for size in ({"width": 0}, {"height": -2}):
+        with pytest.raises(DiffgzError, match="must be a positive integer"):
+            diffgz.render(scene.replace(**size))
+        with pytest.raises(DiffgzError, match="must be a positive integer"):
+            diffgz.rasterize(scene.replace(**size), "soft")
+
+
+def test_a_float_target_in_8_bit_units_is_refused():
+    import numpy as np
+
+    from fitting import FitError
+    from fitting.targets import decode
+
+    with pytest.raises(FitError, match=r"float values from 0 to 255.*divide 8-bit values by 255"):
+        decode(np.tile([0.0, 128.0, 255.0], (4, 4, 1)))
+    assert decode(np.full((4, 4, 3), 0.5)).encoding == "float"
+
+
+@pytest.mark.parametrize("module", ["diffgz", "fitting"])
+def test_version(module):
+    import subprocess
+    import sys
+
+    p = subprocess.run([sys.executable, "-m", module, "--version"], capture_output=True, text=True, timeout=120)
+    assert p.returncode == 0 and "0.1.0" in p.stdout, p.stdout + p.stderr
