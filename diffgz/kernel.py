@@ -46,7 +46,8 @@ def _callback(fn, result, *args):
 
 
 if numba is not None:
-    _jit = numba.njit(cache=True, nogil=True)
+    # error_model="numpy": IEEE division (inf, nan) as in XLA, never a ZeroDivisionError.
+    _jit = numba.njit(cache=True, nogil=True, error_model="numpy")
 
     @_jit
     def _canonical_edge(xa, ya, xb, yb):
@@ -153,24 +154,10 @@ if numba is not None:
             il0, il1, il2 = inv_length2[0, t], inv_length2[1, t], inv_length2[2, t]
             ia = inv_area2[t]
             z0, dz1, dz2 = z[0, t], z[1, t] - z[0, t], z[2, t] - z[0, t]
-            # A pixel whose barycentric b_k puts it farther than reach outside edge k's line
-            # is farther than reach from the triangle: skipped before the distances. The
-            # margin is far above the rounding of b_k, so the choice is the same.
-            size = max(abs(ex0), abs(ey0), abs(ex1), abs(ey1), abs(ex2), abs(ey2))
-            margin = 1e-3 + 1e-5 * (size + reach)
-            height2 = 1.0 / abs(float(ia))  # |2 area|: b_k |2 area| / |e_k| is the line distance
-            cut0 = -(reach + margin) * np.sqrt(float(il0) * height2 * height2) ** -1 if il0 > 0 else -np.inf
-            cut1 = -(reach + margin) * np.sqrt(float(il1) * height2 * height2) ** -1 if il1 > 0 else -np.inf
-            cut2 = -(reach + margin) * np.sqrt(float(il2) * height2 * height2) ** -1 if il2 > 0 else -np.inf
             for py in range(box_lo[t, 1], box_hi[t, 1] + 1):
                 fy = offsets[py]
                 for px in range(box_lo[t, 0], box_hi[t, 0] + 1):
                     fx = offsets[px]
-                    b0 = (ex0 * (fy - ya0) - ey0 * (fx - xa0)) * ia
-                    b1 = (ex1 * (fy - ya1) - ey1 * (fx - xa1)) * ia
-                    b2 = (ex2 * (fy - ya2) - ey2 * (fx - xa2)) * ia
-                    if b0 < cut0 or b1 < cut1 or b2 < cut2:
-                        continue
                     b0, s0 = _soft_edge(xa0, ya0, ex0, ey0, il0, ia, fx, fy, zero, one)
                     b1, s1 = _soft_edge(xa1, ya1, ex1, ey1, il1, ia, fx, fy, zero, one)
                     b2, s2 = _soft_edge(xa2, ya2, ex2, ey2, il2, ia, fx, fy, zero, one)
