@@ -120,7 +120,6 @@ if numba is not None:
                                     zbuf[pix] = zp
                                     winner[pix] = t
 
-
     @_jit
     def _soft_edge(xa, ya, ex, ey, inv_length2, inv_area2, px, py, zero, one):
         """One edge's terms of soft.soft_terms: (barycentric, squared distance to the edge)."""
@@ -231,14 +230,12 @@ def soft_candidates(bins, setup, near, far, sigma, reach, K: int, width: int, he
                      dtype.type(lo), dtype.type(scale), levels, packed, best_tri)  # fmt: skip
         return best_tri
 
-    stack = jnp.stack
+    stack = jnp.stack  # the set-up's per-edge tuples as (3, T) arrays
     args = (stack(setup.xa), stack(setup.ya), stack(setup.ex), stack(setup.ey), stack(setup.inv_length2),
             setup.inv_area2, stack(setup.z), setup.ok, bins.n_tiles, bins.box_lo, bins.box_hi,
             near, far, sigma, reach)  # fmt: skip
     result = jax.ShapeDtypeStruct((width * height, K + 1), jnp.int32)
     return _callback(run, result, *args)
-
-
 
 
 def nonzero(mask, size: int, fill: int):
