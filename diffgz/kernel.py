@@ -2,8 +2,8 @@
 (the hard z-buffer) and which K candidates (soft mode), and the listing of drawn rows.
 
 These steps need no gradient (their inputs pass ``stop_gradient``), so they may run outside
-XLA: here as Numba loops behind ``jax.pure_callback`` that visit each (triangle, pixel) pair
-once, in triangle order, keeping a running z-buffer or a running top-K per pixel. XLA's CPU
+XLA: here as Numba loops, called by XLA through its typed FFI (``jax.ffi.ffi_call`` of a
+Numba ``cfunc`` that reads XLA's call frame), that visit each (triangle, pixel) pair once, in triangle order, keeping a running z-buffer or a running top-K per pixel. XLA's CPU
 code cannot do that: a scatter into the image runs several times slower than a loop, and a
 top-K needs K + 1 passes over the pairs. The kernels reproduce the pure-JAX path
 (``raster.select_top``) exactly: the same edge functions, depths and keys, evaluated in the
@@ -11,13 +11,24 @@ same order and precision, and the same tie rule (the earlier triangle).
 
 ``lax.platform_dependent`` picks them on the CPU only; other platforms (a GPU) run the
 pure-JAX path, which is also what runs where Numba is not installed, or with the
-environment variable DIFFGZ_KERNEL=jax (tests compare the two). Under ``vmap`` the callback
+environment variable DIFFGZ_KERNEL=jax (tests compare the two). Under ``vmap`` a kernel
 runs once per batch element; sharded inputs are gathered to one device for it.
+
+Why the FFI and not ``jax.pure_callback``: a program holding a Python callback can never be
+kept in JAX's persistent compilation cache, and each call takes the GIL and a round trip
+through Python. An FFI call names a target registered in this process (at import), so the
+program is cached like any other, and the kernel runs on XLA's thread with no Python.
+The call frame's layout is XLA's C API (``xla/ffi/api/c_api.h``, shipped with jaxlib; its
+version is read from that header). Where the header is missing, or the target cannot be
+registered, the kernels are off and the pure-JAX path runs.
 """
 
 from __future__ import annotations
 
+import ctypes
+import functools
 import os
+import re
 
 import jax
 import jax.numpy as jnp
@@ -27,6 +38,7 @@ from .soft import KEY_RANGE
 
 try:  # Numba is a dependency, but the renderer works (more slowly) without it
     import numba
+    import numba.extending
 except ImportError:  # pragma: no cover - exercised by DIFFGZ_KERNEL=jax instead
     numba = None
 
@@ -35,17 +47,39 @@ available = numba is not None and os.environ.get("DIFFGZ_KERNEL", "auto") != "ja
 
 def on_cpu(kernel_call, jax_call, *args):
     """kernel_call(*args) where the program runs on the CPU and a kernel is available, else
-    jax_call(*args): both must return the same shapes and dtypes."""
+    jax_call(*args): both must return the same shapes and dtypes.
+
+    Where JAX has only CPU devices, no program can run elsewhere, so the kernel is called
+    directly and the pure-JAX branch is not traced (that halves the time to trace a render);
+    elsewhere ``lax.platform_dependent`` chooses when the program is lowered."""
     if not available:
         return jax_call(*args)
+    if _cpu_only():
+        return kernel_call(*args)
     return jax.lax.platform_dependent(*args, cpu=kernel_call, default=jax_call)
 
 
-def _callback(fn, result, *args):
-    return jax.pure_callback(fn, result, *args, vmap_method="sequential")
+@functools.cache
+def _cpu_only() -> bool:
+    return all(d.platform == "cpu" for d in jax.devices())
 
 
-if numba is not None:
+def _ffi_version():
+    """(major, minor) of XLA's FFI C API as the installed jaxlib's header defines it."""
+    try:
+        with open(os.path.join(jax.ffi.include_dir(), "xla", "ffi", "api", "c_api.h")) as f:
+            text = f.read()
+        return tuple(int(re.search(rf"#define XLA_FFI_API_{part} (\d+)", text).group(1))
+                     for part in ("MAJOR", "MINOR"))  # fmt: skip
+    except (OSError, AttributeError):
+        return None
+
+
+_VERSION = _ffi_version() if available else None
+available = available and _VERSION is not None
+
+
+if available:
     # error_model="numpy": IEEE division (inf, nan) as in XLA, never a ZeroDivisionError.
     _jit = numba.njit(cache=True, nogil=True, error_model="numpy")
 
@@ -189,22 +223,162 @@ if numba is not None:
                     best[pix, k] = score
                     best_tri[pix, k] = t
 
+    # ---- The FFI entry points: XLA's call frame read as int64 words (x86-64 and AArch64
+    # layout of xla/ffi/api/c_api.h). Args' buffer table is word 9, results' word 14; a buffer
+    # (XLA_FFI_Buffer) has its data at word 3, rank at 4, dims at 5.
+    _ARGS, _RETS = 9, 14
+    _I32, _I64, _U8 = np.int32(0), np.int64(0), np.uint8(0)
+    _MAJOR, _MINOR = _VERSION
+
+    @numba.extending.intrinsic
+    def _pointer(typingctx, address, like):
+        """An int64 address as a pointer to values of like's type."""
+        pointer = numba.types.CPointer(like)
+
+        def codegen(context, builder, signature, args):
+            return builder.inttoptr(args[0], context.get_value_type(pointer))
+
+        return pointer(numba.types.int64, like), codegen
+
+    @_jit
+    def _buffer(frame, table, i, like):
+        """Argument (table _ARGS) or result (_RETS) i as a flat array of like's type."""
+        buffer = _pointer(_pointer(frame[table], _I64)[i], _I64)
+        dims = _pointer(buffer[5], _I64)
+        size = 1
+        for d in range(buffer[4]):
+            size *= dims[d]
+        return numba.carray(_pointer(buffer[3], like), (size,))
+
+    @_jit
+    def _metadata(frame):
+        """Whether this call is XLA's metadata query (a frame with an extension), answered
+        with the API version the handler was built for."""
+        extension = frame[1]
+        if extension == 0:
+            return False
+        if _pointer(extension, _I32)[2] == 1:  # XLA_FFI_Extension_Metadata
+            metadata = _pointer(_pointer(extension, _I64)[3], _I32)
+            metadata[6], metadata[7], metadata[8] = _MAJOR, _MINOR, 0  # version, no traits
+        return True
+
+    @_jit
+    def _arange(n, like):
+        out = np.full(n, like)  # like's type
+        for i in range(n):
+            out[i] = i
+        return out
+
+    @_jit
+    def _zbuffer_call(frame, like):
+        if _metadata(frame):
+            return 0
+        x = _buffer(frame, _ARGS, 0, like)
+        T = x.size // 3
+        tile, width, height = _buffer(frame, _ARGS, 7, _I32)
+        winner = _buffer(frame, _RETS, 0, _I32)
+        winner[:] = T
+        _zbuffer(x.reshape((T, 3)), _buffer(frame, _ARGS, 1, like).reshape((T, 3)),
+                 _buffer(frame, _ARGS, 2, like).reshape((T, 3)), _buffer(frame, _ARGS, 3, like),
+                 _buffer(frame, _ARGS, 4, _I32), _buffer(frame, _ARGS, 5, _I32).reshape((T, 2)),
+                 _buffer(frame, _ARGS, 6, _I32).reshape((T, 2)),
+                 _arange(max(width, height) + tile, like), tile, width, height, winner)  # fmt: skip
+        return 0
+
+    @_jit
+    def _soft_call(frame, like):
+        if _metadata(frame):
+            return 0
+        T = _buffer(frame, _ARGS, 5, like).size
+        edges = [_buffer(frame, _ARGS, i, like).reshape((3, T)) for i in range(5)]
+        z = _buffer(frame, _ARGS, 6, like).reshape((3, T))
+        near, far, sigma, reach, lo, scale = _buffer(frame, _ARGS, 11, like)
+        width, height, levels, packed = _buffer(frame, _ARGS, 12, _I32)
+        out = _buffer(frame, _RETS, 0, _I32)
+        best_tri = out.reshape((width * height, out.size // (width * height)))
+        best_tri[:] = T
+        _soft_select(edges[0], edges[1], edges[2], edges[3], edges[4],
+                     _buffer(frame, _ARGS, 5, like), z, _buffer(frame, _ARGS, 7, _I32),
+                     _buffer(frame, _ARGS, 8, _I32), _buffer(frame, _ARGS, 9, _I32).reshape((T, 2)),
+                     _buffer(frame, _ARGS, 10, _I32).reshape((T, 2)),
+                     _arange(max(width, height, 16), like), width, height, near, far, sigma,
+                     reach, lo, scale, levels, packed != 0, best_tri)  # fmt: skip
+        return 0
+
+    @_jit
+    def _nonzero_call(frame):
+        if _metadata(frame):
+            return 0
+        mask = _buffer(frame, _ARGS, 0, _U8)
+        out = _buffer(frame, _RETS, 0, _I32)
+        n = 0
+        for i in range(mask.size):
+            if mask[i] != 0 and n < out.size:
+                out[n] = i
+                n += 1
+        out[n:] = _buffer(frame, _ARGS, 1, _I32)[0]
+        return 0
+
+    # The handlers (XLA_FFI_Handler: a null XLA_FFI_Error* is success), compiled and
+    # registered on first use (``_target``).
+    def _zbuffer_f32(frame):
+        return _zbuffer_call(frame, np.float32(0))
+
+    def _zbuffer_f64(frame):
+        return _zbuffer_call(frame, np.float64(0))
+
+    def _soft_f32(frame):
+        return _soft_call(frame, np.float32(0))
+
+    def _soft_f64(frame):
+        return _soft_call(frame, np.float64(0))
+
+    def _nonzero_any(frame):
+        return _nonzero_call(frame)
+
+    _HANDLERS = {"zbuffer_f32": _zbuffer_f32, "zbuffer_f64": _zbuffer_f64, "soft_f32": _soft_f32,
+                 "soft_f64": _soft_f64, "nonzero_any": _nonzero_any}  # fmt: skip
+
+
+_CAPSULE = ctypes.PYFUNCTYPE(ctypes.py_object, ctypes.c_void_p, ctypes.c_char_p, ctypes.c_void_p)
+
+
+def _target(kind: str, dtype=None) -> str:
+    """The FFI target of handler ``kind`` for coordinates of ``dtype``, compiled (or loaded
+    from Numba's cache) and registered with XLA the first time it is asked for."""
+    if dtype is None:
+        return _register(f"{kind}_any")
+    dtype = np.dtype(dtype)
+    return _register(f"{kind}_{dtype.kind}{dtype.itemsize * 8}")
+
+
+@functools.cache
+def _register(key: str) -> str:
+    handler = numba.cfunc(numba.types.intp(numba.types.CPointer(numba.types.int64)), cache=True,
+                          error_model="numpy")(_HANDLERS[key])  # fmt: skip
+    new_capsule = _CAPSULE(("PyCapsule_New", ctypes.pythonapi))
+    capsule = new_capsule(handler.address, b"xla._CUSTOM_CALL_TARGET", None)
+    _LIVE.append(handler)  # the compiled code must outlive every program that calls it
+    name = f"diffgz_{key}"
+    jax.ffi.register_ffi_target(name, capsule, platform="cpu")
+    return name
+
+
+_LIVE = []
+
+
+def _call(name, result, *args):
+    return jax.ffi.ffi_call(name, result, vmap_method="sequential")(*args)
+
 
 def zbuffer(bins, width: int, height: int, tile: int):
     """The hard z-buffer's winners (H * W,) int32 (T where nothing is drawn) of binned
     triangles (``raster.Bins``), as ``raster.rasterize_hard``'s pure-JAX path finds them."""
-    T = bins.x.shape[0]
-    size = max(width, height) + tile
-
-    def run(*args):
-        x = args[0]
-        winner = np.full(width * height, T, np.int32)
-        offsets = np.arange(size, dtype=x.dtype)
-        _zbuffer(*(np.ascontiguousarray(a) for a in args), offsets, tile, width, height, winner)
-        return winner
-
+    i32 = lambda a: a.astype(jnp.int32)  # noqa: E731
     result = jax.ShapeDtypeStruct((width * height,), jnp.int32)
-    return _callback(run, result, bins.x, bins.y, bins.z, bins.area2, bins.n_tiles, bins.box_lo, bins.box_hi)
+    sizes = np.array([tile, width, height], np.int32)
+    return _call(_target("zbuffer", bins.x.dtype), result, bins.x, bins.y, bins.z, bins.area2,
+                 i32(bins.n_tiles), i32(bins.box_lo), i32(bins.box_hi), sizes)  # fmt: skip
 
 
 def soft_candidates(bins, setup, near, far, sigma, reach, K: int, width: int, height: int):
@@ -218,37 +392,28 @@ def soft_candidates(bins, setup, near, far, sigma, reach, K: int, width: int, he
     levels = (1 << key_bits) - 1 if packed else 0
     lo, hi = KEY_RANGE
     scale = levels / (hi - lo)
-    size = max(width, height, 16)
-
-    def run(xa, ya, ex, ey, inv_length2, inv_area2, z, ok, n_tiles, box_lo, box_hi, near, far, sigma, reach):
-        dtype = np.asarray(xa).dtype
-        f = lambda a: np.ascontiguousarray(a)  # noqa: E731
-        best_tri = np.full((width * height, K + 1), T, np.int32)
-        _soft_select(f(xa), f(ya), f(ex), f(ey), f(inv_length2), f(inv_area2), f(z), f(ok), f(n_tiles),
-                     f(box_lo), f(box_hi), np.arange(size, dtype=dtype), width, height,
-                     dtype.type(near), dtype.type(far), dtype.type(sigma), dtype.type(reach),
-                     dtype.type(lo), dtype.type(scale), levels, packed, best_tri)  # fmt: skip
-        return best_tri
-
+    dtype = bins.x.dtype
+    i32 = lambda a: a.astype(jnp.int32)  # noqa: E731
     stack = jnp.stack  # the set-up's per-edge tuples as (3, T) arrays
+    numbers = jnp.stack([jnp.asarray(v).astype(dtype) for v in (near, far, sigma, reach, lo, scale)])
+    sizes = np.array([width, height, levels, packed], np.int32)
     args = (stack(setup.xa), stack(setup.ya), stack(setup.ex), stack(setup.ey), stack(setup.inv_length2),
-            setup.inv_area2, stack(setup.z), setup.ok, bins.n_tiles, bins.box_lo, bins.box_hi,
-            near, far, sigma, reach)  # fmt: skip
+            setup.inv_area2, stack(setup.z), i32(setup.ok), i32(bins.n_tiles), i32(bins.box_lo),
+            i32(bins.box_hi), numbers, sizes)  # fmt: skip
     result = jax.ShapeDtypeStruct((width * height, K + 1), jnp.int32)
-    return _callback(run, result, *args)
+    return _call(_target("soft", dtype), result, *args)
 
 
 def nonzero(mask, size: int, fill: int):
     """``jnp.nonzero(mask, size=size, fill_value=fill)[0]`` of a flat bool mask, int32: on the
-    CPU a NumPy call (XLA's CPU code lists them several times more slowly, by a cumulative
+    CPU a kernel loop (XLA's CPU code lists them several times more slowly, by a cumulative
     sum and a scatter)."""
 
-    def by_numpy(m):
-        index = np.flatnonzero(np.asarray(m))[:size].astype(np.int32)
-        return np.concatenate([index, np.full(size - index.size, fill, np.int32)])
+    def by_kernel(m):
+        result = jax.ShapeDtypeStruct((size,), jnp.int32)
+        return _call(_target("nonzero"), result, m, np.array([fill], np.int32))
 
     def by_jax(m):
         return jnp.nonzero(m, size=size, fill_value=fill)[0].astype(jnp.int32)
 
-    result = jax.ShapeDtypeStruct((size,), jnp.int32)
-    return on_cpu(lambda m: _callback(by_numpy, result, m), by_jax, mask)
+    return on_cpu(by_kernel, by_jax, mask)

@@ -206,13 +206,7 @@ def bin_triangles(screen, in_front, width, height, tile=DEFAULT_TILE, grow=0.0) 
     tile_span = (hi // tile).astype(jnp.int32) - tile_lo + 1
     n_tiles = jnp.where(valid, tile_span[:, 0] * tile_span[:, 1], 0)
     ends = jnp.cumsum(n_tiles)
-    total = ends[-1] if ends.shape[0] else jnp.zeros((), jnp.int32)
-    # The count in floats too: an int32 sum past 2^31 would wrap silently.
-    total = eqx.error_if(
-        total,
-        jnp.sum(n_tiles.astype(jnp.float32)) > MAX_PAIRS,
-        f"diffgz: more than {MAX_PAIRS} (triangle, tile) pairs; render at a smaller size",
-    )
+    total = ends[-1] if ends.shape[0] else jnp.zeros((), jnp.int32)  # checked by _pair_chunks
     box_lo, box_hi = lo.astype(jnp.int32), hi.astype(jnp.int32)
     return Bins(x, y, z, area2, valid, box_lo, box_hi, tile_lo, tile_span, n_tiles, ends, total)
 
@@ -388,8 +382,16 @@ def select_top(fragments_of, n_chunks, n_pix: int, T: int, K: int, key_range=Non
 
 
 def _pair_chunks(s: Bins, chunk: int):
-    """Loop steps that cover the pairs: ceil(total / chunk), traced."""
-    return (s.total + (chunk - 1)) // chunk
+    """Loop steps that cover the pairs: ceil(total / chunk), traced. The pure-JAX path's pair
+    list is int32: past 2^31 pairs it is an error (the count in floats, where the int32 sum
+    wraps). The kernels walk each triangle's box and have no such list: their programs hold
+    no error check, which (a host callback) would keep them out of the compilation cache."""
+    total = eqx.error_if(
+        s.total,
+        jnp.sum(s.n_tiles.astype(jnp.float32)) > MAX_PAIRS,
+        f"diffgz: more than {MAX_PAIRS} (triangle, tile) pairs; render at a smaller size",
+    )
+    return (total + (chunk - 1)) // chunk
 
 
 def rasterize_hard(
