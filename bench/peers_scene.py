@@ -28,7 +28,7 @@ import numpy as np  # noqa: E402
 import diffgz  # noqa: E402
 from _common import machine, parse_repeats, timed_side_by_side  # noqa: E402
 from diffgz.presets import sphere_scene  # noqa: E402
-from diffgz.render import image_normals, screen_space  # noqa: E402
+from diffgz.pipeline import image_normals, screen_space  # noqa: E402
 
 EYE = np.array([0.0, 0.0, -1.0], np.float32)  # E in image space
 

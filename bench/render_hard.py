@@ -16,7 +16,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 import diffgz  # noqa: E402
 from _common import machine, teapot_scene, timed  # noqa: E402
 from diffgz.raster import chunk_size, count_pairs  # noqa: E402
-from diffgz.render import screen_space  # noqa: E402
+from diffgz.pipeline import screen_space  # noqa: E402
 
 
 def main():

@@ -115,3 +115,18 @@ def read_asc(path) -> AscMesh:
         line = len(_LINE_BREAK.findall(prefix)) + 1
         raise InputFileError(path, "not a text .asc file (non-ASCII byte)", line=line) from None
     return parse_asc(text, path)
+
+
+def write_asc(path, positions, normals, uvs=None) -> Path:
+    """Write triangles (T, 3, 3) positions and normals (and (T, 3, 2) uvs, default 0) as an
+    ``.asc`` file that ``read_asc`` reads back exactly (shortest round-trip decimals)."""
+    p, n = np.asarray(positions, np.float64), np.asarray(normals, np.float64)
+    uv = np.zeros(p.shape[:2] + (2,)) if uvs is None else np.asarray(uvs, np.float64)
+    rows = np.concatenate([p, n, uv], axis=-1)  # (T, 3, 8)
+    lines = []
+    for triangle in rows:
+        lines.append("triangle")
+        lines.extend(" ".join(repr(float(x)) for x in vertex) for vertex in triangle)
+    path = Path(path)
+    path.write_text("\n".join(lines) + "\n")
+    return path

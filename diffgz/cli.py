@@ -12,8 +12,8 @@ import argparse
 import sys
 import time
 
-from .errors import DiffgzError
-from .scene import INTERP_MODES
+from .errors import ArgumentError, DiffgzError
+from .defaults import INTERP_MODES
 
 
 class OneLineParser(argparse.ArgumentParser):
@@ -24,16 +24,22 @@ class OneLineParser(argparse.ArgumentParser):
 
 
 def dispatch(parser, run, argv, name: str) -> int:
-    """Parse, run the command, and turn a DiffgzError into one line and exit 1."""
+    """Parse, turn on the compilation cache (``diffgz.cache``) unless --no-cache, run the
+    command, and turn a DiffgzError into one line and exit 1 (2 for a bad argument value,
+    ``errors.ArgumentError``)."""
     args = parser.parse_args(argv)
     if args.command is None:
         parser.print_help()
         return 2
+    if not args.no_cache:
+        from .cache import enable_compilation_cache
+
+        enable_compilation_cache()
     try:
         return run(args)
     except DiffgzError as err:
         print(f"{name}: error: {err}", file=sys.stderr)
-        return 1
+        return 2 if isinstance(err, ArgumentError) else 1
 
 
 def package_version() -> str:
@@ -45,11 +51,20 @@ def package_version() -> str:
         return "unknown (not installed)"
 
 
+def common_options() -> argparse.ArgumentParser:
+    """Options every command of both command lines takes (argparse parents)."""
+    common = argparse.ArgumentParser(add_help=False)
+    common.add_argument("--no-cache", action="store_true",
+                        help="do not keep compiled programs on disk (also: DIFFGZ_CACHE=0); see diffgz.cache")  # fmt: skip
+    return common
+
+
 def _parser():
     parser = OneLineParser(prog="diffgz", description="Differentiable CSCI 580 Gz (HW4) renderer in JAX.")
     parser.add_argument("--version", action="version", version=f"diffgz {package_version()}")
     commands = parser.add_subparsers(dest="command", parser_class=OneLineParser)
-    p = commands.add_parser("render", help="render a scene file (or the built-in default) to an image")
+    p = commands.add_parser("render", parents=[common_options()],
+                            help="render a scene file (or the built-in default) to an image")
     p.add_argument("scene", nargs="?", help="scene .json (default: the built-in torus scene)")
     p.add_argument("-o", "--output", default="render.png", help="output .ppm or .png (default render.png)")
     p.add_argument("--interp", choices=INTERP_MODES, help="override the scene's interpolation mode")
@@ -57,8 +72,8 @@ def _parser():
 
 
 def _render(args) -> int:
-    from . import display, render  # after argument parsing: --help stays fast
-    from .display import write_image
+    from .pipeline import display, render  # after argument parsing: --help stays fast
+    from .images import write_image
     from .presets import default_scene
     from .scene import load_scene
 
@@ -71,9 +86,11 @@ def _render(args) -> int:
         scene = scene.replace(interp=args.interp)
     out = write_image(args.output, display(render(scene)))
     elapsed = time.perf_counter() - t0
+    from .cache import cache_summary
+
     print(
         f"wrote {out} ({scene.width}x{scene.height}, {scene.interp}, "
-        f"{scene.mesh.positions.shape[0]} triangles, {what}) in {elapsed:.2f} s"
+        f"{scene.mesh.positions.shape[0]} triangles, {what}) in {elapsed:.2f} s; {cache_summary()}"
     )
     return 0
 

@@ -21,6 +21,11 @@ class InputFileError(DiffgzError):
         super().__init__(f"{where}: {reason}")
 
 
+class ArgumentError(DiffgzError):
+    """A bad value of an argument: an unknown name, a malformed number, an option that
+    contradicts another (the command lines exit 2 for it, as for a malformed command)."""
+
+
 class SceneError(DiffgzError):
     """A scene (file or Python object) with a missing, mistyped or out-of-range field."""
 

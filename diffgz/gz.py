@@ -20,10 +20,10 @@ from typing import Any, NamedTuple
 import jax.numpy as jnp
 import numpy as np
 
-from .display import ppm_bytes
+from .images import ppm_bytes
 from .errors import GzError
-from .render import display as to_display
-from .render import render
+from .pipeline import display as to_display
+from .pipeline import render
 from .scene import (
     CAMERA_MATRICES,
     DEFAULT_BACKGROUND,

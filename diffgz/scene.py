@@ -24,6 +24,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+import warnings
 from pathlib import Path
 
 import equinox as eqx
@@ -32,14 +33,14 @@ import numpy as np
 from jaxtyping import Array, Float
 
 from . import camera as cam
-from .asc import read_asc
 from .errors import InputFileError, SceneError
+from .defaults import INTERP_MODES
+from .meshes import MESH_SUFFIXES, load_mesh, mesh_from_arrays
 
 MAX_RES = 1024  # MAXXRES = MAXYRES
 MAX_LIGHTS = 10
 MATLEVELS = 100  # the matrix stack, the 3 camera matrices included
 CAMERA_MATRICES = 3  # Xsp, Xpi, Xiw
-INTERP_MODES = ("flat", "color", "normals")
 DEFAULT_BACKGROUND = (2048, 1792, 1536)
 DEFAULT_MATERIAL = {"ka": (0.1,) * 3, "kd": (0.7, 0.6, 0.5), "ks": (0.2, 0.3, 0.4), "spec": 32.0}
 
@@ -55,6 +56,20 @@ class Mesh(eqx.Module):
     positions: Float[Array, "t 3 3"]
     normals: Float[Array, "t 3 3"]
     colors: Float[Array, "t 3"] | None = None
+
+    @classmethod
+    def from_arrays(cls, vertices, faces, normals=None, dtype=jnp.float32) -> "Mesh":
+        """A mesh from vertices (V, 3), faces (F, n >= 3 indices, or a list of polygons:
+        fan-triangulated) and per-vertex normals (V, 3); with none, each vertex gets the
+        area-weighted normal of the triangles around it (``meshes.area_weighted_normals``)."""
+        m = mesh_from_arrays(vertices, faces, normals)
+        return cls(jnp.asarray(m.positions, dtype), jnp.asarray(m.normals, dtype))
+
+    @classmethod
+    def load(cls, path, dtype=jnp.float32) -> "Mesh":
+        """A mesh from an .asc, .obj or .ply file (``meshes.load_mesh``)."""
+        m = load_mesh(path)
+        return cls(jnp.asarray(m.positions, dtype), jnp.asarray(m.normals, dtype))
 
 
 class Camera(eqx.Module):
@@ -196,8 +211,10 @@ def scene_from_dict(data, base_dir=".", source="<scene>", dtype=jnp.float32) -> 
     height = c.integer(data["height"], "height", 1, MAX_RES)
 
     if not isinstance(data["mesh"], str) or not data["mesh"]:
-        c.fail("mesh", f"expected the path of an .asc file, got {json.dumps(data['mesh'])}")
+        c.fail("mesh", f"expected the path of an .asc, .obj or .ply file, got {json.dumps(data['mesh'])}")
     mesh_path = Path(base_dir) / data["mesh"]
+    if mesh_path.suffix.lower() not in MESH_SUFFIXES:
+        c.fail("mesh", f"{data['mesh']}: expected an {', '.join(MESH_SUFFIXES)} file")
 
     if "camera" in data:
         cd = c.obj(data["camera"], "camera", ("position", "lookat", "worldup", "fov"),
@@ -266,11 +283,13 @@ def scene_from_dict(data, base_dir=".", source="<scene>", dtype=jnp.float32) -> 
         c.fail("background", f"expected 3 integers in 0..4095, got {json.dumps(background)}")
     background = tuple(c.integer(v, f"background[{i}]", 0, 4095) for i, v in enumerate(background))
 
-    asc = read_asc(mesh_path)
+    read = load_mesh(mesh_path)
+    if read.computed_normals:
+        warnings.warn(f"{mesh_path}: the mesh has no vertex normals; using area-weighted ones", stacklevel=2)
     colors = None
     if interp == "flat" and lights.direction.shape[0] == 0:
-        colors = jnp.asarray(application4_flat_colors(asc.normals), dtype)
-    mesh = Mesh(jnp.asarray(asc.positions, dtype), jnp.asarray(asc.normals, dtype), colors)
+        colors = jnp.asarray(application4_flat_colors(read.normals), dtype)
+    mesh = Mesh(jnp.asarray(read.positions, dtype), jnp.asarray(read.normals, dtype), colors)
     return Scene(
         mesh=mesh,
         matrices=matrices,
@@ -283,6 +302,24 @@ def scene_from_dict(data, base_dir=".", source="<scene>", dtype=jnp.float32) -> 
         interp=interp,
         background=background,
     )
+
+
+def scene_to_dict(scene: Scene, mesh: str) -> dict:
+    """The scene file of ``scene`` (``scene_from_dict`` reads it back to the same values),
+    with ``mesh`` the path of its mesh file, relative to where the scene file will be."""
+    values = lambda a: np.asarray(a, np.float64).tolist()  # noqa: E731
+    m, c = scene.material, scene.camera
+    return {
+        "width": scene.width, "height": scene.height, "mesh": str(mesh),
+        "camera": {"position": values(c.position), "lookat": values(c.lookat), "worldup": values(c.worldup),
+                   "fov": float(c.fov)},
+        "matrices": values(scene.matrices),
+        "lights": [{"direction": d, "color": col}
+                   for d, col in zip(values(scene.lights.direction), values(scene.lights.color))],
+        "ambient": values(scene.ambient),
+        "material": {"ka": values(m.ka), "kd": values(m.kd), "ks": values(m.ks), "spec": float(m.spec)},
+        "interp": scene.interp, "background": [int(b) for b in scene.background],
+    }  # fmt: skip
 
 
 def load_scene(path, dtype=jnp.float32) -> Scene:

@@ -4,15 +4,22 @@
     result = solve(problem, "lm")          # result.params, result.stderr, result.table()
 
 ``params`` says how constrained fields map to solver variables and how a gauge is fixed;
-``targets`` how images map to colours (the HW4 display's bins); ``solve`` the solvers;
+``targets`` how images map to colours (the HW4 display's bins); ``solvers`` the solvers;
 ``uncertainty`` the identifiability report and standard errors; ``report`` the error
-against run time. Nothing in diffgz imports this package.
+against run time. Nothing in diffgz imports this package. The public names are loaded on
+first use (``python -m fitting --help`` imports no JAX).
 """
 
-from .errors import FitError
-from .problem import Problem, build_problem, synthetic_target
-from .solve import FitResult, relative_error, solve
-from .targets import Target, read_target
+from diffgz.lazy import lazy_names
 
-__all__ = ["FitError", "FitResult", "Problem", "Target", "build_problem", "read_target", "relative_error",
-           "solve", "synthetic_target"]  # fmt: skip
+from .errors import FitError
+
+_WHERE = {
+    "Problem": "problem", "build_problem": "problem", "synthetic_target": "problem",
+    "FitResult": "solvers", "relative_error": "solvers", "solve": "solvers",
+    "Target": "targets", "read_target": "targets",
+}  # fmt: skip
+
+__all__ = ["FitError", *_WHERE]
+
+__getattr__, __dir__ = lazy_names(__name__, _WHERE)

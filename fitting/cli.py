@@ -8,10 +8,12 @@
     python -m fitting stability          # the numerical stability suite and the stiff fits
 
 With no scene, ``fit`` runs the built-in demo: the package's torus scene against its own
-8-bit render, from kd=0.3, ks=0.8, ka=0.3, spec=5. Errors print one line and exit 1
-(bad arguments: 2). A fit that did not converge (stopped at max steps, held by a bound, an
+8-bit render, from kd=0.3, ks=0.8, ka=0.3, spec=5. --init defaults to the scene's own
+values. Errors print one line and exit 1 for bad input (a file), 2 for bad arguments (an
+unknown name or a malformed value). A fit that did not converge (stopped at max steps, held by a bound, an
 rmse far above the targets' quantisation noise, a degenerate corner) still writes its
-result, says why, and exits 3.
+result, says why, and exits 3. Beside result.json it writes result.render.png,
+result.residual.png and result.scene.json (the input scene with the fitted values).
 """
 
 from __future__ import annotations
@@ -21,7 +23,8 @@ import sys
 import time
 from pathlib import Path
 
-from diffgz.cli import OneLineParser, package_version, dispatch
+from diffgz.cli import OneLineParser, common_options, dispatch, package_version
+from diffgz.defaults import DEFAULT_GAMMA, DEFAULT_SIGMA
 
 DEMO_INIT = "kd=0.3,ks=0.8,ka=0.3,spec=5"
 DEMO_FIT = "ka,kd,ks,spec"
@@ -33,31 +36,33 @@ def _parser():
     parser = OneLineParser(prog="python -m fitting", description="Fit diffgz materials and lights to images.")
     parser.add_argument("--version", action="version", version=f"fitting (diffgz) {package_version()}")
     commands = parser.add_subparsers(dest="command", parser_class=OneLineParser)
-    p = commands.add_parser("fit", help="fit a scene's material and/or lights to target images")
+    p = commands.add_parser("fit", parents=[common_options()], help="fit a scene's material and/or lights to target images")
     p.add_argument("scene", nargs="?", help="scene .json (default: the built-in demo)")
     p.add_argument("--target", action="append", default=[],
                    help="target .ppm/.png; IMG@SCENE.json gives it its own scene (views, lightings)")
     p.add_argument("--fit", default=None, help=f"what to fit (default {DEMO_FIT})")
-    p.add_argument("--init", default=None, help="starting values, e.g. kd=0.3,ks=0.8,spec=5 or kd=0.7/0.6/0.5")
+    p.add_argument("--init", default=None,
+                   help="starting values, e.g. kd=0.3,ks=0.8,spec=5 or kd=0.7/0.6/0.5 (default: the scene's own "
+                        f"values, which a fit to a render of that scene starts at the answer; the demo: {DEMO_INIT})")
     p.add_argument("--solver", default="lm", choices=("lm", "gn", "dogleg", "bfgs", "adam"))
     p.add_argument("--mode", default="hard", choices=("hard", "soft"))
     p.add_argument("--mask", default="all", choices=("all", "foreground"))
     p.add_argument("--gauge", default="refuse", choices=("refuse", "fix", "report"))
     p.add_argument("--encoding", default="auto", choices=("auto", "hw4", "linear"),
                    help="how 8/16-bit targets map to colours (auto: 8-bit = HW4 display, 16-bit = linear)")
-    p.add_argument("--sigma", type=float, default=0.5, help="soft mode: coverage blur, pixels")
-    p.add_argument("--gamma", type=float, default=0.01, help="soft mode: depth temperature")
+    p.add_argument("--sigma", type=float, default=DEFAULT_SIGMA, help="soft mode: coverage blur, pixels")
+    p.add_argument("--gamma", type=float, default=DEFAULT_GAMMA, help="soft mode: depth temperature")
     p.add_argument("--max-steps", type=int, default=None)
     p.add_argument("--starts", type=int, default=1,
                    help="fit from N starts (--init first, then a Latin hypercube over the ranges); keep the best")
     p.add_argument("--float64", action="store_true", help="fit in float64 (default float32)")
     p.add_argument("--out", default="result.json", help="result .json; the render and residual go beside it")
     p.add_argument("--quiet", action="store_true", help="no per-iteration progress")
-    r = commands.add_parser("report", help="error against run time of every solver and mode")
+    r = commands.add_parser("report", parents=[common_options()], help="error against run time of every solver and mode")
     r.add_argument("--out", default="report", help="output folder (CSV, plot, table)")
     r.add_argument("--quick", action="store_true", help="64 px only, fewer steps (for tests)")
     r.add_argument("--sizes", default=None, help="comma-separated sizes (default 64,128,256)")
-    commands.add_parser("stability", help="finite values and gradients on stiff and extreme cases; stiff fits")
+    commands.add_parser("stability", parents=[common_options()], help="finite values and gradients on stiff and extreme cases; stiff fits")
     return parser
 
 
@@ -70,31 +75,33 @@ def _fit(args) -> int:
     import numpy as np
 
     import diffgz
-    from diffgz.display import write_image
+    from diffgz.images import write_image
 
-    from .errors import FitError
+    from diffgz.cache import cache_summary
+
+    from .errors import FitArgumentError
     from .problem import build_problem, synthetic_target
-    from .solve import solve, solve_starts
+    from .solvers import solve, solve_starts
 
     dtype = jnp.float64 if args.float64 else jnp.float32
     out = Path(args.out)
     if out.suffix.lower() != ".json":
-        raise FitError(f"--out {out}: expected a .json path")
+        raise FitArgumentError(f"--out {out}: expected a .json path")
     if not out.parent.is_dir():
-        raise FitError(f"--out {out}: the folder {out.parent} does not exist")
+        raise FitArgumentError(f"--out {out}: the folder {out.parent} does not exist")
     t0 = time.perf_counter()
     if args.scene is None:
         from diffgz.presets import default_scene
 
         if args.target:
-            raise FitError("--target needs a scene file (the built-in demo makes its own target)")
+            raise FitArgumentError("--target needs a scene file (the built-in demo makes its own target)")
         scene = default_scene(dtype=dtype)
         scenes, targets = [scene], [synthetic_target(scene, quantize=True)]
         fit, init = args.fit or DEMO_FIT, args.init if args.init is not None else DEMO_INIT
         print(f"built-in demo: the torus scene against its own 8-bit render, fitting {fit} from {init}")
     else:
         if not args.target:
-            raise FitError("give at least one --target image")
+            raise FitArgumentError("give at least one --target image")
         scene = diffgz.load_scene(args.scene, dtype=dtype)
         scenes, targets = [], []
         for t in args.target:
@@ -109,16 +116,18 @@ def _fit(args) -> int:
     print(f"fitting {len(problem.q0)} values ({', '.join(problem.spec.names)}) to {problem.n_residuals} residuals, "
           f"{args.solver}, {args.mode} mode, {np.dtype(dtype).name}; compiling...")  # fmt: skip
     if args.starts < 1:
-        raise FitError(f"--starts {args.starts}: expected a positive number of starts")
+        raise FitArgumentError(f"--starts {args.starts}: expected a positive number of starts")
+    t_solve = time.perf_counter()
     if args.starts == 1:
         result = solve(problem, args.solver, max_steps=args.max_steps, progress=not args.quiet)
+        runs = [result]
     else:
         result, runs = solve_starts(problem, args.starts, args.solver, max_steps=args.max_steps)
         for k, r in enumerate(runs):
             mark = "  <- best" if r is result else ""
             print(f"  start {k}: loss {r.loss:.6e}, rmse {r.rmse:.3e}, {'converged' if r.converged else 'not converged'}{mark}")
-    print(f"{result.message}: {result.iterations} iterations, loss {result.loss:.6e}, rmse {result.rmse:.3e}, "
-          f"{result.wall_s:.3f} s after {result.compile_s:.2f} s compiling")  # fmt: skip
+    t_output = time.perf_counter()
+    print(f"{result.message}: {result.iterations} iterations, loss {result.loss:.6e}, rmse {result.rmse:.3e}")
     print(result.table())
     ident = result.identifiability
     print(f"identifiability: rank {ident['rank']} of {ident['n_params']}, condition {ident['condition']:.3g}")
@@ -131,14 +140,44 @@ def _fit(args) -> int:
     write_image(render_path, np.asarray(diffgz.display(image)))
     residual = np.clip(0.5 + RESIDUAL_GAIN * (image - np.asarray(problem.data.targets[0])), 0, 1)
     write_image(residual_path, np.asarray(diffgz.display(residual)))
+    scene_path = _write_scene(Path(f"{stem}.scene.json"), problem, result, scenes[0], args.scene)
     record["images"] = {"render": str(render_path), "residual": str(residual_path),
                         "residual_encoding": f"0.5 + {RESIDUAL_GAIN} * (render - target)"}  # fmt: skip
+    record["scene"] = str(scene_path)
     out.write_text(json.dumps(record, indent=1, allow_nan=False, default=_json_default))
-    print(f"wrote {out}, {render_path}, {residual_path} ({time.perf_counter() - t0:.1f} s in all)")
+    t_end = time.perf_counter()
+    parts = {"reading and setting up": t_solve - t0, "compiling": sum(r.compile_s for r in runs),
+             "iterating": sum(r.wall_s for r in runs), "analysing": sum(r.analysis_s for r in runs),
+             "writing the results": t_end - t_output}  # fmt: skip
+    print(f"wrote {out}, {render_path}, {residual_path}, {scene_path}")
+    print(f"{t_end - t0:.1f} s in all: " + ", ".join(f"{v:.2f} s {k}" for k, v in parts.items())
+          + f"; {cache_summary()}")  # fmt: skip
     if not result.converged:
         print(f"NOT CONVERGED (exit {NOT_CONVERGED}): {result.message}", file=sys.stderr)
         return NOT_CONVERGED
     return 0
+
+
+def _write_scene(path: Path, problem, result, scene, scene_file) -> Path:
+    """The input scene with the fitted values, as a scene file ``diffgz render`` reads: its
+    mesh is the input's (a path relative to the new file) or, for the built-in demo, an
+    .asc written beside it. A multi-view fit writes its first view's scene."""
+    import os
+
+    import jax.numpy as jnp
+
+    from diffgz.asc import write_asc
+    from diffgz.scene import scene_to_dict
+
+    fitted = problem.spec.apply(scene, jnp.asarray(result.q, scene.dtype))
+    if scene_file is None:
+        mesh = write_asc(path.with_name(path.name.replace(".scene.json", ".mesh.asc")),
+                         fitted.mesh.positions, fitted.mesh.normals)  # fmt: skip
+    else:
+        mesh = Path(scene_file).parent / json.loads(Path(scene_file).read_text())["mesh"]
+    relative = os.path.relpath(mesh.resolve(), path.parent.resolve())
+    path.write_text(json.dumps(scene_to_dict(fitted, relative), indent=1))
+    return path
 
 
 def _json_default(value):

@@ -32,7 +32,7 @@ import numpy as np
 
 from diffgz.scene import Camera, Lights, Material, Scene
 
-from .errors import FitError
+from .errors import FitArgumentError, FitError
 
 CHANNELS = "rgb"
 EDGE = 1e-3  # how far inside [0, 1] (or above 0) a boundary init starts
@@ -95,15 +95,15 @@ def expand_names(names, n_lights: int) -> list[str]:
             out += [f"dir{i}" for i in range(n_lights)]
         elif m := re.fullmatch(r"(light|dir)(\d+)", name):
             if int(m.group(2)) >= n_lights:
-                raise FitError(f"--fit {name}: the scene has {n_lights} light(s), numbered from 0")
+                raise FitArgumentError(f"--fit {name}: the scene has {n_lights} light(s), numbered from 0")
             out.append(name)
         elif name in MATERIAL_FIELDS or name in ("ambient",) + GEOMETRY_FIELDS:
             out.append(name)
         else:
             known = "ka, kd, ks, spec, lights, light<i>, ambient, directions, dir<i>, camera, fov"
-            raise FitError(f"unknown parameter {name!r}: expected one of {known}")
+            raise FitArgumentError(f"unknown parameter {name!r}: expected one of {known}")
         if name in ("lights", "directions") and n_lights == 0:
-            raise FitError(f"--fit {name}: the scene has no directional light")
+            raise FitArgumentError(f"--fit {name}: the scene has no directional light")
     seen = []
     for name in out:  # keep the first of repeats
         if name not in seen:
@@ -126,7 +126,7 @@ def parse_init(text: str | dict | None) -> dict:
             if not part.strip():
                 continue
             if "=" not in part:
-                raise FitError(f"--init {part.strip()!r}: expected name=value (e.g. kd=0.3 or kd=0.7/0.6/0.5)")
+                raise FitArgumentError(f"--init {part.strip()!r}: expected name=value (e.g. kd=0.3 or kd=0.7/0.6/0.5)")
             name, value = part.split("=", 1)
             items.append((name.strip(), value.strip()))
     out = {}
@@ -137,9 +137,9 @@ def parse_init(text: str | dict | None) -> dict:
             else:
                 numbers = [float(v) for v in np.ravel(np.asarray(value, dtype=float))]
         except ValueError:
-            raise FitError(f"--init {name}={value}: not a number (use 0.3 or 0.7/0.6/0.5)") from None
+            raise FitArgumentError(f"--init {name}={value}: not a number (use 0.3 or 0.7/0.6/0.5)") from None
         if not all(math.isfinite(v) for v in numbers) or len(numbers) not in (1, 2, 3):
-            raise FitError(f"--init {name}={value}: expected 1 or 3 finite numbers")
+            raise FitArgumentError(f"--init {name}={value}: expected 1 or 3 finite numbers")
         out[name] = np.asarray(numbers, dtype=float)
     return out
 
@@ -363,18 +363,18 @@ def make_spec(names, scene: Scene, gauge: str = "refuse", mode: str = "hard") ->
             components get no standard error.
     """
     if gauge not in GAUGES:
-        raise FitError(f"unknown gauge {gauge!r}: expected one of {', '.join(GAUGES)}")
+        raise FitArgumentError(f"unknown gauge {gauge!r}: expected one of {', '.join(GAUGES)}")
     L = scene.lights.color.shape[0]
     names = expand_names(names, L)
     if not names:
-        raise FitError("nothing to fit: name at least one of ka, kd, ks, spec, lights, ambient")
+        raise FitArgumentError("nothing to fit: name at least one of ka, kd, ks, spec, lights, ambient")
     moving = [n for n in names if n in GEOMETRY_FIELDS]
     if moving and mode != "soft":
-        raise FitError(f"fitting {', '.join(moving)} moves edges: use --mode soft (hard-mode gradients do not see edges)")
+        raise FitArgumentError(f"fitting {', '.join(moving)} moves edges: use --mode soft (hard-mode gradients do not see edges)")
     held, notes = [], []
     for trades, hold, why in gauge_ambiguities(names, scene):
         if gauge == "refuse":
-            raise FitError(
+            raise FitArgumentError(
                 f"{trades} are not identifiable together ({why}): hold one fixed "
                 f"(e.g. leave {hold} out of --fit) or pass --gauge fix (holds {hold} at the scene's value)"
             )

@@ -17,9 +17,11 @@ import jax.numpy as jnp
 import numpy as np
 
 import diffgz
+from diffgz.cache import enable_compilation_cache
+from diffgz.defaults import DEFAULT_GAMMA, DEFAULT_K, DEFAULT_SIGMA
 from diffgz.scene import Scene
 
-from .errors import FitError
+from .errors import FitArgumentError, FitError
 from .params import ParamSpec, make_spec, parse_init
 from .targets import Target, as_target, check_size
 
@@ -94,18 +96,22 @@ def build_problem(
     mask: str = "all",
     gauge: str = "refuse",
     encoding: str = "auto",
-    sigma: float = 0.5,
-    gamma: float = 0.01,
-    K: int = 4,
+    sigma: float = DEFAULT_SIGMA,
+    gamma: float = DEFAULT_GAMMA,
+    K: int = DEFAULT_K,
+    cache: bool = True,
 ) -> Problem:
     """A Problem from a scene (or one scene per target), targets (paths, arrays or
     ``Target``s; several views or lightings share the fitted parameters), the names to fit
     (a list or "kd,ks,spec") and an init ("kd=0.3,spec=5" or a dict; default the scene's
-    values). See ``params.make_spec`` for ``gauge``."""
+    values). See ``params.make_spec`` for ``gauge``. ``cache``: turn on the persistent
+    compilation cache (``diffgz.cache``; ``DIFFGZ_CACHE=0`` also turns it off)."""
+    if cache:
+        enable_compilation_cache()
     if mode not in MODES:
-        raise FitError(f"unknown mode {mode!r}: expected hard or soft")
+        raise FitArgumentError(f"unknown mode {mode!r}: expected hard or soft")
     if mask not in MASKS:
-        raise FitError(f"unknown mask {mask!r}: expected all or foreground")
+        raise FitArgumentError(f"unknown mask {mask!r}: expected all or foreground")
     if isinstance(targets, (str, bytes)) or not isinstance(targets, (list, tuple)):
         targets = [targets]
     if not targets:
@@ -122,7 +128,7 @@ def build_problem(
     init = parse_init(init)
     unknown = [n for n in init if n not in _init_names(spec)]
     if unknown:
-        raise FitError(f"--init {unknown[0]}: not a fitted parameter (fitted: {', '.join(spec.names)})")
+        raise FitArgumentError(f"--init {unknown[0]}: not a fitted parameter (fitted: {', '.join(spec.names)})")
     q0 = spec.q_of_scene(scenes[0], _expand_init(init, spec))
 
     frags, images, masks = [], [], []
@@ -179,7 +185,7 @@ def synthetic_target(
     """The scene's own render (hard, or soft with ``soft`` = sigma, gamma, K) as a target:
     float, or quantised as an HW4 8-bit display (bin centres), plus Gaussian noise of
     standard deviation ``noise`` (added before quantising)."""
-    from diffgz.display import to_8bit
+    from diffgz.images import to_8bit
 
     from .targets import decode
 

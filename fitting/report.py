@@ -27,7 +27,7 @@ import numpy as np
 import diffgz
 
 from .problem import build_problem, synthetic_target
-from .solve import SOLVERS, solve
+from .solvers import SOLVERS, solve
 
 FIT = "ka,kd,ks,spec"
 INIT = "kd=0.3,ks=0.8,ka=0.3,spec=5"

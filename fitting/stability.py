@@ -424,7 +424,7 @@ def stiff_cases():
 
 def stiff_fits(progress: bool = False) -> list[StiffFit]:
     from .problem import build_problem, synthetic_target
-    from .solve import relative_error, solve
+    from .solvers import relative_error, solve
 
     out = []
     if progress:

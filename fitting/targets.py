@@ -14,10 +14,10 @@ from pathlib import Path
 
 import numpy as np
 
-from diffgz.display import MAX_INTENSITY, read_ppm
+from diffgz.images import MAX_INTENSITY, read_ppm
 from diffgz.errors import InputFileError
 
-from .errors import FitError
+from .errors import FitArgumentError, FitError
 
 ENCODINGS = ("auto", "hw4", "linear")
 
@@ -49,7 +49,7 @@ def decode(values: np.ndarray, encoding: str = "auto", source: str = "<array>") 
     must be opaque; its alpha is dropped.
     """
     if encoding not in ENCODINGS:
-        raise FitError(f"unknown target encoding {encoding!r}: expected one of {', '.join(ENCODINGS)}")
+        raise FitArgumentError(f"unknown target encoding {encoding!r}: expected one of {', '.join(ENCODINGS)}")
     a = np.asarray(values)
     if a.ndim == 2 or (a.ndim == 3 and a.shape[-1] in (1, 2)):
         raise FitError(f"{source}: a single-channel (grey) image; the target must be RGB")

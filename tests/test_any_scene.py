@@ -13,7 +13,7 @@ import pytest
 import diffgz
 from diffgz import raster
 from diffgz.presets import application4_scene, sphere_scene, torus
-from diffgz.render import screen_space
+from diffgz.pipeline import screen_space
 from diffgz.scene import Camera, Lights, Mesh, Scene, material
 
 

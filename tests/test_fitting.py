@@ -234,7 +234,7 @@ def test_cli_fit_writes_the_result(tmp_path):
     import imageio.v3 as iio
 
     fitted = iio.imread(tmp_path / "result.render.png")
-    from diffgz.display import read_ppm
+    from diffgz.images import read_ppm
 
     reference_8bit = read_ppm(target)
     assert fitted.shape == (256, 256, 3) and np.mean(np.any(fitted != reference_8bit, -1)) < 0.01
@@ -326,7 +326,7 @@ def test_a_wrong_fit_never_says_converged(fit, init):
 def test_noise_floor_and_the_bound_check():
     """The quantisation noise of an 8-bit HW4 target is 16 / 4095 / sqrt(12) per channel; a
     component at an edge whose loss falls outwards is named; a float target has no floor."""
-    from fitting.solve import _pushing_out
+    from fitting.solvers import _pushing_out
 
     scene, target = reference()
     problem = build_problem(scene, target, "kd", "kd=0.5")
@@ -344,7 +344,7 @@ def test_noise_floor_and_the_bound_check():
 
 
 def test_start_points_cover_the_ranges():
-    from fitting.solve import start_points
+    from fitting.solvers import start_points
 
     scene, target = reference()
     problem = build_problem(scene, target, "kd,spec", "kd=0.3,spec=5")

@@ -14,7 +14,7 @@ import diffgz
 from conftest import SCENES, require_shared
 from diffgz import kernel, raster
 from diffgz.presets import application4_scene, default_scene, torus
-from diffgz.render import screen_space
+from diffgz.pipeline import screen_space
 from diffgz.scene import Mesh
 
 pytestmark = pytest.mark.skipif(not kernel.available, reason="Numba not installed (or DIFFGZ_KERNEL=jax)")

@@ -9,10 +9,10 @@ import numpy as np
 
 import diffgz
 from conftest import triangle_scene
-from diffgz.display import ctoi
+from diffgz.images import ctoi
 from diffgz.presets import default_scene
-from diffgz.render import image_normals
-from diffgz.shade import lighting
+from diffgz.pipeline import image_normals
+from diffgz.lighting import lighting
 
 ONE = jnp.ones(3)
 
@@ -177,7 +177,7 @@ def test_listed_shading_at_every_size_is_dense_shading():
     from diffgz.presets import sphere_scene
     from diffgz.raster import count_rows
 
-    render_module = importlib.import_module("diffgz.render")
+    render_module = importlib.import_module("diffgz.pipeline")
     sphere = sphere_scene(8, 16, width=32, height=32)  # covers 57% of the image from z = 3
     wall = jnp.array([[[-50.0, -50, -2], [50, -50, -2], [50, 50, -2]], [[-50, -50, -2], [50, 50, -2], [-50, 50, -2]]])
     walled = eqx.tree_at(lambda s: (s.mesh.positions, s.mesh.normals), sphere, (

@@ -137,7 +137,7 @@ def test_chunk_size_changes_nothing_and_is_checked(pure_jax):
     """The pair list is visited in loop steps of ``chunk`` pairs: any chunk gives the same
     fragments, under jit included (a traced trip count); chunk and tile are checked."""
     from diffgz.presets import default_scene
-    from diffgz.render import rasterize
+    from diffgz.pipeline import rasterize
 
     scene = default_scene(48, 40)
     ref = rasterize(scene)

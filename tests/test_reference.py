@@ -7,7 +7,7 @@ import pytest
 
 from conftest import HW4, SCENES, require_shared
 from diffgz.cli import main
-from diffgz.display import read_ppm
+from diffgz.images import read_ppm
 
 BACKGROUND_8BIT = (128, 112, 96)
 # Pixels allowed to differ by one 8-bit step (the course program's own rounding noise).

@@ -232,7 +232,7 @@ def test_soft_argument_errors():
 def _reach_counts(scene, reach):
     """Per pixel, the triangles whose soft coverage reaches its centre (d > -reach), from the
     screen-space triangles in float64: the point-to-triangle distance written out."""
-    from diffgz.render import screen_space
+    from diffgz.pipeline import screen_space
 
     screen = np.asarray(screen_space(scene)[0], np.float64)
     py, px = np.mgrid[0 : scene.height, 0 : scene.width].astype(np.float64)

@@ -101,7 +101,7 @@ def test_collinear_in_model_space_is_a_sliver_on_screen():
 def test_shared_edge_through_pixel_centres():
     """Hard: the top-left rule gives each centre on the shared edge to exactly one triangle;
     soft: the two coverages there are 1/2 each and add up to 1 (no background)."""
-    from diffgz.render import screen_space
+    from diffgz.pipeline import screen_space
 
     name = "edge through pixel centres (shared)"
     scene, frags, _ = render(name, "hard")

@@ -16,6 +16,7 @@ finite iterate, with a message, never returning NaN parameters.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 import time
 
@@ -25,7 +26,7 @@ import jax.numpy as jnp
 import numpy as np
 import optimistix as optx
 
-from .errors import FitError
+from .errors import FitArgumentError, FitError
 from .params import _q_to_p
 from .uncertainty import analyse, at_edge
 
@@ -49,7 +50,7 @@ def make_solver(name: str, rtol: float, atol: float, learning_rate: float):
         except ImportError:
             raise FitError("--solver adam needs optax: pip install 'diffgz[adam]'") from None
         return optx.OptaxMinimiser(optax.adam(learning_rate), rtol=rtol, atol=atol)
-    raise FitError(f"unknown solver {name!r}: expected one of {', '.join(SOLVERS)}")
+    raise FitArgumentError(f"unknown solver {name!r}: expected one of {', '.join(SOLVERS)}")
 
 
 @dataclasses.dataclass
@@ -74,6 +75,7 @@ class FitResult:
     history: list
     q_stderr: np.ndarray = None  # standard errors of q (NaN where there is none)
     q_meaningful: np.ndarray = None  # whether each is meaningful (``uncertainty``)
+    analysis_s: float = 0.0  # after the iterations: standard errors, identifiability, checks
 
     def table(self) -> str:
         """The fitted components: value, standard error, whether it is meaningful."""
@@ -101,6 +103,7 @@ class FitResult:
             "targets": [{"source": s, "encoding": e} for s, e in zip(self.problem.sources, self.problem.encodings)],
             "compile_s": self.compile_s,
             "wall_s": self.wall_s,
+            "analysis_s": self.analysis_s,
             "identifiability": self.identifiability,
             "history": self.history,
         }
@@ -132,10 +135,16 @@ def solve(
 
     progress: None (quiet), True (print to stderr) or a callable(entry dict).
     truth: the true q, to record the relative parameter error in the history (reports).
-    Times: compile_s compiles init, step and the loss; wall_s is the iterations after it.
+    Times, which add up to the call's: compile_s from the call to the first iteration
+    (tracing and compiling init, step and the loss, and the first loss); wall_s the
+    iterations; analysis_s what follows them (standard errors, identifiability, the checks
+    behind "converged").
+    History entries: iter, time_s (since the first iteration), loss, rmse, params (named
+    and nested as ``FitResult.params``), q (the solver's coordinates, ``params`` module).
     """
+    t0 = time.perf_counter()
     if solver not in SOLVERS:
-        raise FitError(f"unknown solver {solver!r}: expected one of {', '.join(SOLVERS)}")
+        raise FitArgumentError(f"unknown solver {solver!r}: expected one of {', '.join(SOLVERS)}")
     max_steps = DEFAULT_STEPS[solver] if max_steps is None else max_steps
     optimiser = make_solver(solver, rtol, atol, learning_rate)
     spec, data = problem.spec, problem.data
@@ -166,18 +175,17 @@ def solve(
             loss = loss_of(u, d)
         return u, state, done, result, loss, spec.q_of_u(u)
 
-    t0 = time.perf_counter()
     init_c = eqx.filter_jit(init).lower(u0, data).compile()
     state = init_c(u0, data)
     step_c = eqx.filter_jit(step).lower(u0, state, data).compile()
     loss_c = eqx.filter_jit(loss_of).lower(u0, data).compile()
-    compile_s = time.perf_counter() - t0
-
-    report = _progress(progress)
+    report = _progress(progress, max_steps)
     n_res = problem.n_residuals
     u = u0
     loss0 = float(loss_c(u0, data))
-    history = [_entry(0, 0.0, loss0, n_res, problem.q0, truth)]
+    entry = functools.partial(_entry, n_res=n_res, truth=truth, named=_namer(problem))
+    history = [entry(0, 0.0, loss0, q=problem.q0)]
+    compile_s = time.perf_counter() - t0
     report(history[-1])
     message, converged = f"stopped after max_steps = {max_steps} steps without meeting rtol/atol", False
     t_start = time.perf_counter()
@@ -192,7 +200,7 @@ def solve(
                 it -= 1
                 break
             u = u_new
-            history.append(_entry(it, elapsed, loss, n_res, np.asarray(q, float), truth))
+            history.append(entry(it, elapsed, loss, q=np.asarray(q, float)))
             report(history[-1])
             if solver in LEAST_SQUARES and _stalled(history, rtol):
                 converged = True
@@ -206,7 +214,8 @@ def solve(
     except KeyboardInterrupt:  # keep the work done so far
         it = len(history) - 1
         message = f"interrupted after iteration {it}; returning the last iterate"
-    wall_s = time.perf_counter() - t_start
+    t_end = time.perf_counter()
+    wall_s = t_end - t_start
     q = np.asarray(spec.q_of_u(u), float)
     loss = history[-1]["loss"]  # at u: the last recorded iterate
     if uncertainty:
@@ -231,6 +240,7 @@ def solve(
         q_meaningful=meaningful,
     )  # fmt: skip
     _fill_params(result, q, se, meaningful)
+    result.analysis_s = time.perf_counter() - t_end
     return result
 
 
@@ -295,12 +305,40 @@ def _above_noise(problem, rmse) -> str | None:
             "--init values or --starts, or check the scene)")  # fmt: skip
 
 
-def _entry(it, t, loss, n_res, q, truth):
+def _entry(it, t, loss, *, q, n_res, truth, named):
     e = {"iter": it, "time_s": round(t, 6), "loss": loss, "rmse": math.sqrt(2 * loss / max(n_res, 1))}
     if truth is not None:
         e["param_error"] = relative_error(q, truth)
+    e["params"] = named(q)
     e["q"] = [float(x) for x in q]
     return e
+
+
+def _namer(problem):
+    """q -> the values it stands for, named and nested as ``FitResult.params``."""
+    spec = problem.spec
+    L = problem.data.scenes[0].lights.color.shape[0]
+
+    def named(q):
+        return _nested_lists(spec.nested(_field_values(spec, np.asarray(q, float)), L))
+
+    return named
+
+
+def _field_values(spec, q) -> dict:
+    values, i = {}, 0
+    for f in spec.fields:
+        values[f.name] = np.asarray(_q_to_p(f, jnp.asarray(q[i : i + f.size])), float)
+        i += f.size
+    return values
+
+
+def _nested_lists(tree):
+    if isinstance(tree, dict):
+        return {k: _nested_lists(v) for k, v in tree.items()}
+    if isinstance(tree, (list, tuple, np.ndarray)):
+        return [_nested_lists(v) for v in tree]
+    return float(tree)
 
 
 def relative_error(q, truth) -> float:
@@ -309,23 +347,32 @@ def relative_error(q, truth) -> float:
     return float(np.max(np.abs(q - truth) / np.maximum(np.abs(truth), 1e-3)))
 
 
-def _progress(progress):
+PROGRESS_EVERY_S = 0.5  # past the first 10 iterations, a progress line at most this often
+
+
+def _progress(progress, max_steps: int):
     if progress is None or progress is False:
         return lambda entry: None
     if callable(progress):
         return progress
     import sys
 
-    last = [0.0]
+    last = {"time": 0.0, "iter": 0}
 
     def show(entry):
-        # Every iteration for the first 10, then at most twice a second.
-        if entry["iter"] > 10 and entry["time_s"] - last[0] < 0.5:
+        it, t = entry["iter"], entry["time_s"]
+        if it > 10 and t - last["time"] < PROGRESS_EVERY_S and it < max_steps:
             return
-        last[0] = entry["time_s"]
+        skipped = it - last["iter"] - 1
+        if skipped > 0:
+            print(f"  ({skipped} iterations not shown: every one is in the result's history)", file=sys.stderr)
+        last.update(time=t, iter=it)
         extra = f"  param err {entry['param_error']:.2e}" if "param_error" in entry else ""
-        print(f"  iter {entry['iter']:>4}  loss {entry['loss']:.6e}  rmse {entry['rmse']:.3e}"
-              f"  {entry['time_s']:7.3f} s{extra}", file=sys.stderr)  # fmt: skip
+        left = ""
+        if it > 0:  # at this pace, the most the remaining steps could take
+            left = f"  (at most {max_steps - it} more steps, {t / it * (max_steps - it):.1f} s)"
+        print(f"  iter {it:>4}  loss {entry['loss']:.6e}  rmse {entry['rmse']:.3e}"
+              f"  {t:7.3f} s{extra}{left}", file=sys.stderr)  # fmt: skip
 
     return show
 
@@ -333,16 +380,14 @@ def _progress(progress):
 def _fill_params(result: FitResult, q, se, meaningful):
     spec = result.problem.spec
     L = result.problem.data.scenes[0].lights.color.shape[0]
-    values, errors, ok = {}, {}, {}
+    values, errors, ok = _field_values(spec, q), {}, {}
     i = 0
     for f in spec.fields:
         part = jnp.asarray(q[i : i + f.size])
-        p = np.asarray(_q_to_p(f, part), float)
         e = se[i : i + f.size]
         if f.kind == "direction":  # propagate through the unit vector: G diag(se^2) G^T
             G = np.asarray(jax.jacfwd(lambda x: _q_to_p(f, x))(part), float)
             e = np.sqrt(np.maximum((G * G) @ (e * e), 0)) if np.all(np.isfinite(e)) else np.full(3, np.nan)
-        values[f.name] = p
         errors[f.name] = np.where(np.isfinite(e), e, np.nan)
         ok[f.name] = bool(np.all(meaningful[i : i + f.size]))
         i += f.size

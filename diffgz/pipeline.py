@@ -15,7 +15,7 @@ import jax.numpy as jnp
 
 from . import camera as cam
 from .compose import compose
-from .display import background_color, ctoi
+from .images import background_color, ctoi
 from .errors import DiffgzError
 from .interpolate import interpolate, interpolate_channels, per_triangle
 from .raster import (
@@ -27,15 +27,12 @@ from .raster import (
     rasterize_hard,
     rasterize_soft,
 )
+from .defaults import DEFAULT_GAMMA, DEFAULT_K, DEFAULT_SIGMA, MODES
 from .scene import Scene
 from .safe import materialized
-from .shade import renormalize, shade_vertices
+from .lighting import renormalize, shade_vertices
 from .transform import compose_stacks, normals_to_image, to_screen
 
-MODES = ("hard", "soft")
-DEFAULT_SIGMA = 0.5  # pixels
-DEFAULT_GAMMA = 0.01  # of the scene's depth range
-DEFAULT_K = 4
 
 
 def stacks(scene: Scene):
