@@ -2,7 +2,7 @@
 
     python -m fitting fit [SCENE.json] --target IMG [--target IMG2[@SCENE2.json] ...]
         [--fit kd,ks,ka,spec,lights,ambient] [--init kd=0.3,ks=0.8,spec=5]
-        [--solver lm|gn|dogleg|bfgs|adam] [--mode hard|soft] [--mask all|foreground]
+        [--solver lm|gn|dogleg|bfgs|adam] [--mode hard|soft] [--mask auto|all|foreground]
         [--gauge refuse|fix|report] [--encoding auto|hw4|linear] [--starts N] [--out result.json]
     python -m fitting report [--out DIR] [--quick]
     python -m fitting stability          # the numerical stability suite and the stiff fits
@@ -46,7 +46,9 @@ def _parser():
                         f"values, which a fit to a render of that scene starts at the answer; the demo: {DEMO_INIT})")
     p.add_argument("--solver", default="lm", choices=("lm", "gn", "dogleg", "bfgs", "adam"))
     p.add_argument("--mode", default="hard", choices=("hard", "soft"))
-    p.add_argument("--mask", default="all", choices=("all", "foreground"))
+    p.add_argument("--mask", default="auto", choices=("auto", "all", "foreground"),
+                   help="pixels that count (auto: the foreground, where the geometry is fixed: the background "
+                        "carries only its 8-bit rounding; all pixels where the camera is fitted)")
     p.add_argument("--gauge", default="refuse", choices=("refuse", "fix", "report"))
     p.add_argument("--encoding", default="auto", choices=("auto", "hw4", "linear"),
                    help="how 8/16-bit targets map to colours (auto: 8-bit = HW4 display, 16-bit = linear)")
@@ -89,6 +91,8 @@ def _fit(args) -> int:
         raise FitArgumentError(f"--out {out}: expected a .json path")
     if not out.parent.is_dir():
         raise FitArgumentError(f"--out {out}: the folder {out.parent} does not exist")
+    if args.starts < 1:
+        raise FitArgumentError(f"--starts {args.starts}: expected a positive number of starts")
     t0 = time.perf_counter()
     if args.scene is None:
         from diffgz.presets import default_scene
@@ -113,10 +117,10 @@ def _fit(args) -> int:
                             encoding=args.encoding, sigma=args.sigma, gamma=args.gamma)  # fmt: skip
     for note in problem.spec.notes:
         print(note)
+    if problem.mask == "foreground":
+        print(f"mask: the foreground ({problem.n_residuals // 3} pixels); --mask all counts the background too")
     print(f"fitting {len(problem.q0)} values ({', '.join(problem.spec.names)}) to {problem.n_residuals} residuals, "
           f"{args.solver}, {args.mode} mode, {np.dtype(dtype).name}; compiling...")  # fmt: skip
-    if args.starts < 1:
-        raise FitArgumentError(f"--starts {args.starts}: expected a positive number of starts")
     t_solve = time.perf_counter()
     if args.starts == 1:
         result = solve(problem, args.solver, max_steps=args.max_steps, progress=not args.quiet)

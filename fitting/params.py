@@ -271,7 +271,13 @@ class ParamSpec:
         parts = []
         for f in self.fields:
             value = init.get(f.name)
-            parts.append(_to_q(f, _scene_value(scene, f.name) if value is None else value))
+            if value is None:
+                parts.append(_to_q(f, _scene_value(scene, f.name)))
+                continue
+            try:
+                parts.append(_to_q(f, value))
+            except FitError as err:  # an --init value: a bad argument (exit 2)
+                raise FitArgumentError(f"--init {err}") from None
         return np.concatenate(parts)
 
     def apply(self, scene: Scene, q) -> Scene:
@@ -340,12 +346,16 @@ def gauge_ambiguities(names: list[str], scene: Scene) -> list[tuple[str, str, st
     out = []
     lights = [f"light{i}" for i in range(L)]
     if L and all(n in names for n in lights):
-        has_spec = scene.material.ks is not None or "ks" in names
+        ks = scene.material.ks
+        # A specular term exists where Ks is fitted or is not zero (Ks = 0 renders none).
+        has_spec = "ks" in names or (ks is not None and bool(np.any(np.asarray(ks) != 0)))
         kd_free = "kd" in names
         ks_free = "ks" in names or not has_spec
         if kd_free and ks_free:
+            coefficients = "(kd, ks)" if has_spec else "kd"
             trades = "kd" + (", ks" if has_spec else "") + " and every light colour"
-            out.append((trades, "light0", "per channel, (kd, ks) * a with every light colour / a renders the same image"))
+            out.append((trades, "light0",
+                        f"per channel, {coefficients} * a with every light colour / a renders the same image"))  # fmt: skip
     if "ka" in names and "ambient" in names:
         out.append(("ka and ambient", "ambient", "per channel only the product ka * ambient is seen"))
     return out

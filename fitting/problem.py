@@ -26,7 +26,7 @@ from .params import ParamSpec, make_spec, parse_init
 from .targets import Target, as_target, check_size
 
 MODES = ("hard", "soft")
-MASKS = ("all", "foreground")
+MASKS = ("auto", "all", "foreground")
 
 
 class Data(eqx.Module):
@@ -52,6 +52,7 @@ class Problem:
     sources: tuple  # where each target came from
     encodings: tuple
     noises: tuple = ()  # each target's quantisation noise (``Target.noise``; None: unknown)
+    mask: str = "all"  # the pixels that count: "all" or "foreground" (``build_problem``)
 
     @property
     def noise_floor(self) -> float | None:
@@ -93,7 +94,7 @@ def build_problem(
     init=None,
     *,
     mode: str = "hard",
-    mask: str = "all",
+    mask: str = "auto",
     gauge: str = "refuse",
     encoding: str = "auto",
     sigma: float = DEFAULT_SIGMA,
@@ -111,7 +112,7 @@ def build_problem(
     if mode not in MODES:
         raise FitArgumentError(f"unknown mode {mode!r}: expected hard or soft")
     if mask not in MASKS:
-        raise FitArgumentError(f"unknown mask {mask!r}: expected all or foreground")
+        raise FitArgumentError(f"unknown mask {mask!r}: expected one of {', '.join(MASKS)}")
     if isinstance(targets, (str, bytes)) or not isinstance(targets, (list, tuple)):
         targets = [targets]
     if not targets:
@@ -125,6 +126,7 @@ def build_problem(
         raise FitError("the scenes of a multi-view fit must have the same number of lights")
     names = fit.split(",") if isinstance(fit, str) else list(fit)
     spec = make_spec(names, scenes[0], gauge, mode)
+    mask = resolve_mask(mask, spec)
     init = parse_init(init)
     unknown = [n for n in init if n not in _init_names(spec)]
     if unknown:
@@ -155,7 +157,21 @@ def build_problem(
     data = Data(tuple(scenes), tuple(frags), tuple(images), tuple(masks))
     return Problem(spec, data, q0, mode, sigma, gamma, K,
                    tuple(t.source for t in targets), tuple(t.encoding for t in targets),
-                   tuple(t.noise for t in targets))  # fmt: skip
+                   tuple(t.noise for t in targets), mask)  # fmt: skip
+
+
+def resolve_mask(mask: str, spec: ParamSpec) -> str:
+    """"auto": "foreground" where the geometry is fixed, else "all".
+
+    The background is a known constant that no fitted value changes, so its pixels carry no
+    information on a fit of material or lights, only the quantisation of the target: the
+    course's background (2048) sits on an 8-bit bin edge, and read at the bin centre every
+    background pixel has the same residual of -8/4095, a bias that inflates the rmse and
+    the standard errors (by about a third on pot4.cam.p). A fit that moves the silhouette
+    (the camera) needs the background pixels, and keeps them."""
+    if mask != "auto":
+        return mask
+    return "all" if spec.moves_geometry() else "foreground"
 
 
 def _init_names(spec: ParamSpec) -> set:

@@ -22,11 +22,11 @@ import platform
 from pathlib import Path
 
 import jax
-import numpy as np
 
 import diffgz
 
 from .problem import build_problem, synthetic_target
+from .progress import Progress
 from .solvers import SOLVERS, solve
 
 FIT = "ka,kd,ks,spec"
@@ -75,26 +75,25 @@ def run_report(out, quick: bool = False, sizes=None, solvers=SOLVERS, modes=("ha
     machine = f"{platform.machine()} {os.cpu_count()} cores, JAX {jax.__version__} on {jax.devices()[0].platform}"
     print(f"fitting report: {FIT} from {INIT}; float32; {machine}")
     scene_name = None
-    for size in sizes:
-        for mode in modes:
-            course = size == 256 and mode == "hard" and (SHARED / "hw4" / "pot4.cam.p.ppm").is_file()
-            for noise in noises + (("course",) if course else ()):
-                for solver in solvers:
-                    result, scene_name = run_one(size, mode, noise, solver, steps.get(solver))
-                    h = result.history
-                    row = {
-                        "size": size, "mode": mode, "noise": noise, "solver": solver,
-                        "compile_s": round(result.compile_s, 3), "wall_s": round(result.wall_s, 4),
-                        "iterations": result.iterations, "converged": result.converged,
-                        "final_error": h[-1]["param_error"], "final_rmse": h[-1]["rmse"],
-                    }  # fmt: skip
-                    for t in THRESHOLDS:
-                        row[f"time_to_{t:g}"] = time_to(h, t)
-                    summary.append(row)
-                    for e in h:
-                        history_rows.append({"size": size, "mode": mode, "noise": noise, "solver": solver,
-                                             **{k: e[k] for k in ("iter", "time_s", "loss", "rmse", "param_error")}})  # fmt: skip
-                    print(_line(row), flush=True)
+    grid = [(size, mode, noise, solver) for size in sizes for mode in modes
+            for noise in noises + (("course",) if _has_course(size, mode) else ()) for solver in solvers]  # fmt: skip
+    progress = Progress(len(grid), "fits")
+    for size, mode, noise, solver in grid:
+        result, scene_name = run_one(size, mode, noise, solver, steps.get(solver))
+        h = result.history
+        row = {
+            "size": size, "mode": mode, "target": noise, "solver": solver,
+            "compile_s": round(result.compile_s, 3), "wall_s": round(result.wall_s, 4),
+            "iterations": result.iterations, "converged": result.converged,
+            "final_error": h[-1]["param_error"], "final_rmse": h[-1]["rmse"],
+        }  # fmt: skip
+        for t in THRESHOLDS:
+            row[f"time_to_{t:g}"] = time_to(h, t)
+        summary.append(row)
+        for e in h:
+            history_rows.append({"size": size, "mode": mode, "target": noise, "solver": solver,
+                                 **{k: e[k] for k in ("iter", "time_s", "loss", "rmse", "param_error")}})  # fmt: skip
+        print(f"{_line(row)}  {progress.step()}", flush=True)
     _write_csv(out / "history.csv", history_rows)
     _write_csv(out / "summary.csv", summary)
     ratios = adam_ratios(summary)
@@ -102,24 +101,28 @@ def run_report(out, quick: bool = False, sizes=None, solvers=SOLVERS, modes=("ha
     (out / "summary.md").write_text(md)
     print("\n" + "\n".join(f"Adam / LM time to {r['threshold']:g}: {r['text']}" for r in ratios))
     try:
-        plot(history_rows, summary, out / "error_vs_time.png", max(sizes))
+        plot(history_rows, summary, out / "error_vs_time.png")
     except ImportError:
         print("matplotlib is not installed: no plot (pip install 'diffgz[plot]')")
     print(f"wrote {out}/history.csv, summary.csv, summary.md, error_vs_time.png")
     return {"rows": history_rows, "summary": summary, "ratios": ratios}
 
 
+def _has_course(size, mode) -> bool:
+    return size == 256 and mode == "hard" and (SHARED / "hw4" / "pot4.cam.p.ppm").is_file()
+
+
 def adam_ratios(summary) -> list[dict]:
-    """Adam's time to each threshold over LM's, per (size, mode, noise) where both reach it."""
+    """Adam's time to each threshold over LM's, per (size, mode, target) where both reach it."""
     out = []
     for t in THRESHOLDS:
         key = f"time_to_{t:g}"
         parts = []
         for lm in (r for r in summary if r["solver"] == "lm"):
-            adam = next((r for r in summary if r["solver"] == "adam" and all(r[k] == lm[k] for k in ("size", "mode", "noise"))), None)
+            adam = next((r for r in summary if r["solver"] == "adam" and all(r[k] == lm[k] for k in ("size", "mode", "target"))), None)
             if adam is None or lm[key] is None:
                 continue
-            where = f"{lm['size']} {lm['mode']} {lm['noise']}"
+            where = f"{lm['size']} {lm['mode']} {lm['target']}"
             if adam[key] is None:
                 parts.append((where, None, lm[key]))
             else:
@@ -134,7 +137,7 @@ def _fmt_t(t):
 
 
 def _line(row) -> str:
-    return (f"{row['size']:>4} {row['mode']:<4} {row['noise']:<5} {row['solver']:<6} "
+    return (f"{row['size']:>4} {row['mode']:<4} {row['target']:<6} {row['solver']:<6} "
             f"err {row['final_error']:.2e} rmse {row['final_rmse']:.2e} it {row['iterations']:>4} "
             f"t(1e-2) {_fmt_t(row['time_to_0.01'])} t(1e-4) {_fmt_t(row['time_to_0.0001'])} "
             f"wall {row['wall_s']:.3f} s compile {row['compile_s']:.2f} s")  # fmt: skip
@@ -159,7 +162,7 @@ def _markdown(summary, ratios, scene_name, machine) -> str:
     ]
     for r in summary:
         lines.append(
-            f"| {r['size']} | {r['mode']} | {r['noise']} | {r['solver']} | {_fmt_t(r['time_to_0.01'])} | "
+            f"| {r['size']} | {r['mode']} | {r['target']} | {r['solver']} | {_fmt_t(r['time_to_0.01'])} | "
             f"{_fmt_t(r['time_to_0.0001'])} | {r['final_error']:.2e} | {r['final_rmse']:.2e} | {r['iterations']} | "
             f"{r['compile_s']:.2f} |"
         )
@@ -167,32 +170,46 @@ def _markdown(summary, ratios, scene_name, machine) -> str:
     return "\n".join(lines)
 
 
-def plot(history_rows, summary, path, size):
+def plot(history_rows, summary, path):
+    """One panel per (size, target): relative parameter error against wall time after
+    compiling, every solver in both modes, each curve from its first iterate; the legend
+    beside the panels."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, axes = plt.subplots(2, 2, figsize=(12, 8), sharex=True)
+    sizes = sorted({r["size"] for r in summary})
+    targets = [t for t in ("none", "8-bit", "course") if any(r["target"] == t for r in summary)]
+    fig, axes = plt.subplots(len(sizes), len(targets), figsize=(4.2 * len(targets) + 2.5, 3.2 * len(sizes)),
+                             squeeze=False, sharey=True)  # fmt: skip
     colors = dict(zip(SOLVERS, plt.rcParams["axes.prop_cycle"].by_key()["color"]))
-    for col, noise in enumerate(("none", "8-bit")):
-        for mode, style in (("hard", "-"), ("soft", "--")):
-            for solver in SOLVERS:
-                h = [e for e in history_rows if (e["size"], e["mode"], e["noise"], e["solver"]) == (size, mode, noise, solver)]
-                if not h:
-                    continue
-                s = next(r for r in summary if (r["size"], r["mode"], r["noise"], r["solver"]) == (size, mode, noise, solver))
-                t = np.maximum([e["time_s"] for e in h], 1e-4)
-                label = f"{solver} {mode} (compile {s['compile_s']:.1f} s)"
-                axes[0, col].loglog(t, [e["param_error"] for e in h], style, color=colors[solver], label=label)
-                axes[1, col].loglog(t, [e["rmse"] for e in h], style, color=colors[solver], label=label)
-        axes[0, col].set_title(f"{size}x{size}, target noise: {noise}")
-        axes[0, col].set_ylabel("relative parameter error")
-        axes[1, col].set_ylabel("image RMSE")
-        axes[1, col].set_xlabel("wall time after compilation (s)")
-        for t in THRESHOLDS:
-            axes[0, col].axhline(t, color="grey", lw=0.5)
-    axes[0, 0].legend(fontsize=7, ncol=2)
-    fig.tight_layout()
-    fig.savefig(path, dpi=100)
+    for i, size in enumerate(sizes):
+        for j, target in enumerate(targets):
+            ax = axes[i, j]
+            for mode, style in (("hard", "-"), ("soft", "--")):
+                for solver in SOLVERS:
+                    key = (size, mode, target, solver)
+                    h = [e for e in history_rows if (e["size"], e["mode"], e["target"], e["solver"]) == key]
+                    h = [e for e in h if e["iter"] > 0]  # iterate 0 has no time after compiling
+                    if h:
+                        ax.loglog([e["time_s"] for e in h], [e["param_error"] for e in h], style,
+                                  color=colors[solver], label=f"{solver}, {mode}")  # fmt: skip
+            for t in THRESHOLDS:
+                ax.axhline(t, color="grey", lw=0.5)
+            ax.set_title(f"{size}x{size}, target: {target}", fontsize=9)
+            if j == 0:
+                ax.set_ylabel("relative parameter error")
+            if i == len(sizes) - 1:
+                ax.set_xlabel("seconds after compiling")
+            if not ax.lines:
+                ax.set_axis_off()
+    handles = {}
+    for ax in axes.ravel():
+        for line in ax.get_lines():
+            if not line.get_label().startswith("_"):
+                handles.setdefault(line.get_label(), line)
+    fig.legend(handles.values(), handles.keys(), loc="center right", fontsize=8, frameon=False)
+    fig.tight_layout(rect=(0, 0, 1 - 2.3 / fig.get_figwidth(), 1))
+    fig.savefig(path, dpi=90)
     plt.close(fig)

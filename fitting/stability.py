@@ -32,6 +32,8 @@ import numpy as np
 import diffgz
 from diffgz.scene import Camera, Lights, Material, Mesh, Scene
 
+from .progress import Progress
+
 SIZE = 16
 T = 4
 TOLERANCE = {"float64": 1e-4, "float32": 1e-2}
@@ -337,16 +339,15 @@ class Suite:
 def run_suite(names: Callable | None = None, progress: bool = True) -> list[Row]:
     """Every case in both precisions and both modes (x64 is enabled for the duration)."""
     rows = []
+    runs = [(case, mode, dtype) for case in cases() if names is None or names(case.name)
+            for mode in case.modes for dtype in (jnp.float32, jnp.float64)]  # fmt: skip
+    done = Progress(len(runs), "rows")
     with jax.enable_x64(True):
         suite = Suite()
-        for case in cases():
-            if names is not None and not names(case.name):
-                continue
-            for mode in case.modes:
-                for dtype in (jnp.float32, jnp.float64):
-                    rows.append(suite.run(case, mode, dtype))
-                    if progress:
-                        print(format_row(rows[-1]), flush=True)
+        for case, mode, dtype in runs:
+            rows.append(suite.run(case, mode, dtype))
+            if progress:
+                print(f"{format_row(rows[-1])}  {done.step()}", flush=True)
     return rows
 
 
@@ -427,9 +428,11 @@ def stiff_fits(progress: bool = False) -> list[StiffFit]:
     from .solvers import relative_error, solve
 
     out = []
+    cases = stiff_cases()
+    done = Progress(len(cases), "fits")
     if progress:
         print(f"\nstiff fits (torus, 64x64 unless named, hard mode, LM, float32)\n{'case':<40} {'rel err':>9} {'iters':>5} {'wall s':>7}  result")
-    for name, scene, fit, init, opts in stiff_cases():
+    for name, scene, fit, init, opts in cases:
         target = synthetic_target(scene, **opts)
         problem = build_problem(scene, target, fit, init)
         truth = problem.spec.q_of_scene(scene)
@@ -438,7 +441,7 @@ def stiff_fits(progress: bool = False) -> list[StiffFit]:
         s = StiffFit(name, fit, init, relative_error(r.q, truth), r.iterations, r.wall_s, r.converged, r.message, finite, r.history)
         out.append(s)
         if progress:
-            print(f"{name:<40} {s.relative_error:>9.2e} {s.iterations:>5} {s.wall_s:>7.3f}  {s.message}")
+            print(f"{name:<40} {s.relative_error:>9.2e} {s.iterations:>5} {s.wall_s:>7.3f}  {s.message}  {done.step()}")
     return out
 
 

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import os
+import tempfile
 from pathlib import Path
 
 import jax
@@ -10,6 +12,14 @@ import numpy as np
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
+
+# Compiled programs are shared across test processes (the command-line tests, the notebooks'
+# kernels) and test runs through JAX's persistent compilation cache, in the temporary folder
+# rather than the user's own cache (diffgz.cache). A test of the cache itself sets its own.
+os.environ.setdefault("DIFFGZ_CACHE_DIR", str(Path(tempfile.gettempdir()) / f"diffgz-test-cache-{os.getuid()}"))
+from diffgz.cache import enable_compilation_cache  # noqa: E402
+
+enable_compilation_cache()
 SHARED = ROOT.parent / "shared"
 HW4 = SHARED / "hw4"
 SCENES = SHARED / "scenes"

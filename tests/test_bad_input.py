@@ -95,7 +95,7 @@ def _scene(tmp_path, **fields):
         ({"width": "256"}, 'width: expected an integer, got "256"'),
         ({"height": 0}, "height: 0 is outside 1..1024"),
         ({"width": 1025}, "width: 1025 is outside 1..1024"),
-        ({"mesh": 3}, "mesh: expected the path of an .asc file"),
+        ({"mesh": 3}, "mesh: expected the path of an .asc, .obj or .ply file"),
         ({"colour": 1}, "scene: unknown field 'colour'"),
         ({"material": {"kd": [0.7, 0.7]}}, r"material.kd: expected a list of 3 numbers"),
         ({"material": {"spec": -1}}, r"material.spec: -1 is outside \[0"),

@@ -43,6 +43,21 @@ def test_reference_material_fit():
     se = result.stderr["material"]
     assert all(0 < e < 0.005 for e in se["kd"] + se["ks"] + se["ka"]) and 0 < se["spec"] < 0.5
     assert 0.0008 < result.identifiability["residual_sd"] < 0.004
+    # The standard errors cover the truth (the scene file's values) at 3 sigma.
+    truth = {"ka": [0.1] * 3, "kd": [0.7] * 3, "ks": [0.3] * 3, "spec": [32.0]}
+    for name, values in truth.items():
+        z = (np.atleast_1d(m[name]) - values) / np.atleast_1d(se[name])
+        assert np.all(np.abs(z) < 3), (name, z)
+    # By default only the foreground counts: the background, which no fitted value changes,
+    # carries no residual. Counted, it is the 8-bit bin's bias, -8/4095 on every pixel
+    # (the course's background 2048 sits on a bin edge, and is read at the bin centre).
+    assert problem.mask == "foreground"
+    background = np.asarray(diffgz.rasterize(scene).background) == 1
+    every = build_problem(scene, target, "ka,kd,ks,spec", REFERENCE_INIT, mask="all")
+    r_all = np.asarray(every.residual(result.q, every.data)).reshape(scene.height, scene.width, 3)
+    np.testing.assert_allclose(r_all[background], -8 / 4095, atol=1e-6)
+    r_fg = np.asarray(problem.residual(result.q, problem.data)).reshape(scene.height, scene.width, 3)
+    assert np.all(r_fg[background] == 0) and problem.n_residuals == 3 * int(np.sum(~background))
 
 
 def test_reference_light_fit():
@@ -242,23 +257,23 @@ def test_cli_fit_writes_the_result(tmp_path):
 
 
 @pytest.mark.parametrize(
-    "args, message",
+    "args, message, status",
     [
-        (["--fit", "kd,shininess"], "unknown parameter 'shininess'"),
-        (["--init", "kd=2"], "outside its range"),
-        (["--target", "{tmp}/small.ppm"], "the target is 8x8, the scene renders 256x256"),
-        (["--target", "{tmp}/nothing.ppm"], "nothing.ppm: cannot read image"),
-        (["--fit", "kd,ks,lights"], "not identifiable together"),
+        (["--fit", "kd,shininess"], "unknown parameter 'shininess'", 2),  # a bad argument value
+        (["--init", "kd=2"], "--init kd=2 is outside its range", 2),
+        (["--target", "{tmp}/small.ppm"], "the target is 8x8, the scene renders 256x256", 1),  # bad input
+        (["--target", "{tmp}/nothing.ppm"], "nothing.ppm: cannot read image", 1),
+        (["--fit", "kd,ks,lights"], "not identifiable together", 2),
     ],
 )
-def test_cli_bad_input_is_one_line(tmp_path, args, message):
+def test_cli_bad_input_is_one_line(tmp_path, args, message, status):
     require_shared()
     (tmp_path / "small.ppm").write_bytes(b"P6 8 8 255\n" + bytes(8 * 8 * 3))
     args = [a.format(tmp=tmp_path) for a in args]
     if "--target" not in args:
         args += ["--target", str(HW4 / "pot4.cam.p.ppm")]
     p = run_cli("fit", str(SCENES / "pot4.cam.p.json"), *args, "--out", str(tmp_path / "r.json"))
-    assert p.returncode == 1, p.stdout + p.stderr
+    assert p.returncode == status, p.stdout + p.stderr
     lines = p.stderr.strip().splitlines()
     assert len(lines) == 1 and message in lines[0] and lines[0].startswith("fitting: error:")
     assert not (tmp_path / "r.json").exists()
@@ -279,13 +294,16 @@ def test_report_quick(tmp_path):
     out = run_report(tmp_path, quick=True, modes=("hard",))
     for name in ("history.csv", "summary.csv", "summary.md", "error_vs_time.png"):
         assert (tmp_path / name).stat().st_size > 0
-    rows = {(r["noise"], r["solver"]): r for r in out["summary"]}
+    rows = {(r["target"], r["solver"]): r for r in out["summary"]}
     assert len(rows) == 10
     for solver in ("lm", "gn", "dogleg", "bfgs"):
         assert rows[("none", solver)]["time_to_0.0001"] is not None
         # 8-bit targets: the rounding leaves an error floor above 1e-4 at 64 px, below 1e-2.
         assert 1e-4 < rows[("8-bit", solver)]["final_error"] < 1e-2
     assert "Adam / LM" in (tmp_path / "summary.md").read_text()
+    # One name for the target column in both files.
+    assert (tmp_path / "summary.csv").read_text().splitlines()[0].split(",")[2] == "target"
+    assert "| size | mode | target |" in (tmp_path / "summary.md").read_text()
 
 
 def test_an_interrupted_fit_keeps_its_work():

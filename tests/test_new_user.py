@@ -1,0 +1,269 @@
+"""What a new user meets first: --help without JAX, the compilation cache shared between
+processes, meshes from .obj, .ply and arrays, a fit's result.scene.json, named history,
+times that add up, and exit codes."""
+
+from __future__ import annotations
+
+import json
+import os
+import struct
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import diffgz
+from diffgz.errors import InputFileError
+from diffgz.meshes import area_weighted_normals, load_mesh, mesh_from_arrays
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _python(code: str, **env) -> str:
+    run = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT,
+                         env={**os.environ, **env}, timeout=600)  # fmt: skip
+    assert run.returncode == 0, run.stderr[-2000:]
+    return run.stdout
+
+
+@pytest.mark.parametrize("cli", ["diffgz.cli", "fitting.cli"])
+def test_help_imports_no_jax(cli):
+    out = _python(f"import sys\nfrom {cli} import main\ntry:\n    main(['--help'])\nexcept SystemExit:\n    pass\n"
+                  "print('JAX', 'jax' in sys.modules)")  # fmt: skip
+    assert "usage:" in out and out.strip().endswith("JAX False")
+
+
+_CACHED_RENDER = """
+import json, jax
+from diffgz.cache import cache_counts, enable_compilation_cache
+where = enable_compilation_cache()
+jax.config.update("jax_persistent_cache_min_compile_time_secs", 0)  # keep every program
+import diffgz
+from diffgz.presets import sphere_scene
+image = diffgz.render(sphere_scene(8, 16, width=32, height=32))
+print(json.dumps({"dir": str(where), "sum": float(image.sum()), **cache_counts()}))
+"""
+
+
+def test_a_second_process_reads_the_first_ones_programs(tmp_path):
+    first = json.loads(_python(_CACHED_RENDER, DIFFGZ_CACHE_DIR=str(tmp_path)).splitlines()[-1])
+    written = sorted(p.name for p in tmp_path.iterdir())
+    assert first["dir"] == str(tmp_path) and first["hits"] == 0 and first["misses"] >= 1
+    assert any(name.startswith("jit__render") for name in written), written  # the kernel's program too
+    second = json.loads(_python(_CACHED_RENDER, DIFFGZ_CACHE_DIR=str(tmp_path)).splitlines()[-1])
+    assert second["hits"] == len(written) and second["misses"] == 0
+    assert second["sum"] == first["sum"]
+    off = json.loads(_python(_CACHED_RENDER, DIFFGZ_CACHE_DIR=str(tmp_path), DIFFGZ_CACHE="0").splitlines()[-1])
+    assert off["dir"] == "None" and off["hits"] == 0
+
+
+QUAD = np.array([[0.0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0]])
+
+
+def test_obj_with_normals_per_corner_and_polygons(tmp_path):
+    path = tmp_path / "quad.obj"
+    path.write_text("# a quad and a triangle\nv 0 0 0\nv 1 0 0\nv 1 1 0\nv 0 1 0\nv 0 0 1\n"
+                    "vn 1 0 0\nvn 0 1 0\nvt 0 0\nf 1/1/1 2/1/2 3/1/1 4/1/2\nf -1//2 1//1 2//1\n")  # fmt: skip
+    mesh = load_mesh(path)
+    assert not mesh.computed_normals and mesh.positions.shape == (3, 3, 3)
+    np.testing.assert_array_equal(mesh.positions[:2], QUAD[[[0, 1, 2], [0, 2, 3]]])  # a fan from corner 1
+    np.testing.assert_array_equal(mesh.normals[0], [[1, 0, 0], [0, 1, 0], [1, 0, 0]])  # the file's, as given
+    np.testing.assert_array_equal(mesh.positions[2], [[0, 0, 1], [0, 0, 0], [1, 0, 0]])  # -1: the last vertex
+
+
+def test_obj_without_normals_gets_area_weighted_ones(tmp_path):
+    path = tmp_path / "roof.obj"
+    # Two faces meeting at an edge, one four times the area of the other.
+    path.write_text("v 0 0 0\nv 0 1 0\nv 1 0 0\nv 0 0 4\nf 1 2 3\nf 1 4 2\n")
+    mesh = load_mesh(path)
+    assert mesh.computed_normals
+    a, b = np.array([0.0, 0, -1]), np.array([-1.0, 0, 0])  # unit normals of the two faces
+    shared = (0.5 * a + 2.0 * b) / np.linalg.norm(0.5 * a + 2.0 * b)  # areas 0.5 and 2
+    np.testing.assert_allclose(mesh.normals[0, 0], shared, atol=1e-12)
+    np.testing.assert_allclose(mesh.normals[0, 2], a, atol=1e-12)  # vertex 3 is only in face 1
+
+
+def test_obj_errors_name_the_line(tmp_path):
+    path = tmp_path / "bad.obj"
+    path.write_text("v 0 0 0\nv 1 0 0\nf 1 2 7\n")
+    with pytest.raises(InputFileError, match=r"bad.obj:3: f: vertex index 7 out of range"):
+        load_mesh(path)
+    path.write_text("v 0 0 0\nv 1 0 0\nv 0 1 0\nvn 0 0 1\nf 1//1 2//1 3//1\nf 1 2 3\n")
+    with pytest.raises(InputFileError, match="some face corners have normals"):
+        load_mesh(path)
+
+
+def _ply_header(fmt, n_vertices, n_faces, normals):
+    props = "property float x\nproperty float y\nproperty float z\n"
+    if normals:
+        props += "property float nx\nproperty float ny\nproperty float nz\n"
+    return (f"ply\nformat {fmt} 1.0\ncomment test\nelement vertex {n_vertices}\n{props}"
+            f"element face {n_faces}\nproperty list uchar int vertex_indices\nend_header\n").encode()  # fmt: skip
+
+
+def test_ply_ascii_with_normals_and_binary_without(tmp_path):
+    normals = np.array([[0.0, 0, 1], [0, 0.6, 0.8], [0, 0, 1], [0.6, 0, 0.8]])
+    rows = "\n".join(" ".join(f"{x:g}" for x in (*p, *n)) for p, n in zip(QUAD, normals))
+    (tmp_path / "a.ply").write_bytes(_ply_header("ascii", 4, 1, True) + f"{rows}\n4 0 1 2 3\n".encode())
+    a = load_mesh(tmp_path / "a.ply")
+    assert not a.computed_normals and a.positions.shape == (2, 3, 3)
+    np.testing.assert_allclose(a.normals[1], normals[[0, 2, 3]], atol=1e-7)
+    # Binary, big-endian, a quad and a triangle (mixed polygon sizes), no normals.
+    body = b"".join(struct.pack(">3f", *p) for p in QUAD)
+    body += struct.pack(">B4i", 4, 0, 1, 2, 3) + struct.pack(">B3i", 3, 0, 2, 3)
+    (tmp_path / "b.ply").write_bytes(_ply_header("binary_big_endian", 4, 2, False) + body)
+    b = load_mesh(tmp_path / "b.ply")
+    assert b.computed_normals and b.positions.shape == (3, 3, 3)
+    np.testing.assert_allclose(b.positions[2], QUAD[[0, 2, 3]])
+    np.testing.assert_allclose(b.normals.reshape(-1, 3), np.broadcast_to([0.0, 0, 1], (9, 3)), atol=1e-12)
+    (tmp_path / "c.ply").write_bytes(_ply_header("binary_little_endian", 4, 1, False)[:-12])
+    with pytest.raises(InputFileError, match="not a PLY file"):
+        load_mesh(tmp_path / "c.ply")
+
+
+def test_mesh_from_arrays_and_a_scene_file_naming_an_obj(tmp_path):
+    from diffgz.presets import sphere_scene, uv_sphere
+    from diffgz.scene import scene_to_dict
+
+    positions, normals = uv_sphere(6, 12)
+    vertices, index = np.unique(positions.reshape(-1, 3).round(12), axis=0, return_inverse=True)
+    faces = index.reshape(-1, 3)
+    with pytest.raises(ValueError, match="vertex index out of range"):
+        mesh_from_arrays(vertices, faces + len(vertices))
+    mesh = diffgz.Mesh.from_arrays(vertices, faces)
+    np.testing.assert_allclose(np.asarray(mesh.positions), positions, atol=1e-6)
+    # On a sphere the area-weighted normals point outwards, close to the analytic ones.
+    cosine = np.sum(np.asarray(mesh.normals) * normals, axis=-1)
+    assert cosine.min() > 0.95
+    obj = tmp_path / "ball.obj"
+    obj.write_text("".join(f"v {float(x)!r} {float(y)!r} {float(z)!r}\n" for x, y, z in vertices)
+                   + "".join(f"f {a + 1} {b + 1} {c + 1}\n" for a, b, c in faces))  # fmt: skip
+    scene = sphere_scene(6, 12, width=24, height=24).replace(mesh=mesh)
+    (tmp_path / "ball.json").write_text(json.dumps(scene_to_dict(scene, "ball.obj")))
+    with pytest.warns(UserWarning, match="area-weighted"):
+        loaded = diffgz.load_scene(tmp_path / "ball.json")
+    np.testing.assert_array_equal(np.asarray(diffgz.render(loaded)), np.asarray(diffgz.render(scene)))
+
+
+@pytest.fixture(scope="module")
+def small_fit(tmp_path_factory):
+    """A fit through the command line on a 32x32 scene file of our own (.asc mesh written
+    by diffgz): its files, exit status and what it printed."""
+    from fitting.cli import main
+    from diffgz.asc import write_asc
+    from diffgz.images import write_image
+    from diffgz.presets import sphere_scene
+    from diffgz.scene import scene_to_dict
+
+    where = tmp_path_factory.mktemp("fit")
+    scene = sphere_scene(8, 16, width=32, height=32)
+    write_asc(where / "ball.asc", scene.mesh.positions, scene.mesh.normals)
+    (where / "ball.json").write_text(json.dumps(scene_to_dict(scene, "ball.asc")))
+    write_image(where / "target.png", np.asarray(diffgz.display(diffgz.render(scene))))
+    (where / "out").mkdir()
+    status = main(["fit", str(where / "ball.json"), "--target", str(where / "target.png"), "--fit", "kd,ks",
+                   "--init", "kd=0.3,ks=0.6", "--quiet", "--out", str(where / "out" / "result.json")])  # fmt: skip
+    return where, status, scene
+
+
+def test_result_scene_json_renders_the_fit(small_fit):
+    where, status, scene = small_fit
+    assert status == 0
+    record = json.loads((where / "out" / "result.json").read_text())
+    fitted = diffgz.load_scene(where / "out" / "result.scene.json")
+    assert json.loads((where / "out" / "result.scene.json").read_text())["mesh"] == "../ball.asc"
+    for name in ("kd", "ks"):
+        np.testing.assert_allclose(np.asarray(getattr(fitted.material, name)), record["params"]["material"][name],
+                                   rtol=1e-6)  # fmt: skip
+    np.testing.assert_array_equal(np.asarray(fitted.material.ka), np.asarray(scene.material.ka))  # not fitted
+    import imageio.v3 as iio
+
+    again = np.asarray(diffgz.display(diffgz.render(fitted))) >> 4  # the PNG's 8 bits
+    np.testing.assert_array_equal(again, iio.imread(where / "out" / "result.render.png"))
+
+
+def test_history_entries_are_named_and_times_add_up(small_fit):
+    where, _, _ = small_fit
+    record = json.loads((where / "out" / "result.json").read_text())
+    first, last = record["history"][0], record["history"][-1]
+    assert set(first["params"]["material"]) == {"kd", "ks"}
+    np.testing.assert_allclose(first["params"]["material"]["kd"], [0.3] * 3, rtol=1e-6)
+    np.testing.assert_allclose(last["params"]["material"]["kd"], record["params"]["material"]["kd"], rtol=1e-6)
+    assert [e["iter"] for e in record["history"]] == list(range(len(record["history"])))
+    assert record["analysis_s"] > 0
+
+
+def test_solve_times_add_up_to_the_call():
+    from fitting import build_problem, solve, synthetic_target
+    from diffgz.presets import sphere_scene
+
+    scene = sphere_scene(8, 16, width=32, height=32)
+    problem = build_problem(scene, synthetic_target(scene), "kd", "kd=0.3")
+    t0 = time.perf_counter()
+    result = solve(problem, "lm")
+    elapsed = time.perf_counter() - t0
+    parts = result.compile_s + result.wall_s + result.analysis_s
+    assert abs(parts - elapsed) <= 0.1 * elapsed, (parts, elapsed)
+
+
+@pytest.mark.parametrize("argv, status, message", [
+    (["fit", "--fit", "nonsense"], 2, "unknown parameter 'nonsense'"),
+    (["fit", "--init", "kd=abc"], 2, "--init kd=abc: not a number"),
+    (["fit", "--starts", "0"], 2, "--starts 0"),
+    (["fit", "--out", "result.txt"], 2, "expected a .json path"),
+    (["fit", "no-such-scene.json", "--target", "t.png"], 1, "cannot read scene file"),
+])  # fmt: skip
+def test_exit_codes(argv, status, message, capsys, tmp_path, monkeypatch):
+    from fitting.cli import main
+
+    monkeypatch.chdir(tmp_path)
+    assert main(argv) == status
+    err = capsys.readouterr().err
+    assert message in err and len(err.strip().splitlines()) == 1, err
+
+
+def test_scene_to_dict_round_trips_every_value(tmp_path):
+    import jax
+
+    with jax.enable_x64(True):
+        _round_trip(tmp_path)
+
+
+def _round_trip(tmp_path):
+    from diffgz.asc import write_asc
+    from diffgz.presets import default_scene
+    from diffgz.scene import scene_to_dict
+
+    scene = default_scene(width=40, height=30, interp="color", dtype=jnp.float64)
+
+    write_asc(tmp_path / "m.asc", scene.mesh.positions, scene.mesh.normals)
+    (tmp_path / "s.json").write_text(json.dumps(scene_to_dict(scene, "m.asc")))
+    back = diffgz.load_scene(tmp_path / "s.json", dtype=jnp.float64)
+    for a, b in zip(*(jax_leaves(s) for s in (scene, back))):
+        np.testing.assert_array_equal(a, b)
+    assert (back.width, back.height, back.interp, back.background) == (scene.width, scene.height, scene.interp,
+                                                                      scene.background)  # fmt: skip
+
+
+def jax_leaves(scene):
+    import jax
+
+    return [np.asarray(x) for x in jax.tree_util.tree_leaves(scene)]
+
+
+def test_the_gauge_message_names_only_the_terms_the_scene_has():
+    from diffgz.presets import sphere_scene
+    from fitting import FitError, build_problem, synthetic_target
+
+    scene = sphere_scene(4, 8, width=8, height=8)
+    matte = scene.replace(material=scene.material.__class__(scene.material.ka, scene.material.kd,
+                                                            jnp.zeros(3), scene.material.spec))  # fmt: skip
+    with pytest.raises(FitError, match=r"per channel, kd \* a with every light colour") as matte_error:
+        build_problem(matte, synthetic_target(matte), "kd,lights")
+    assert "ks" not in str(matte_error.value)
+    with pytest.raises(FitError, match=r"\(kd, ks\) \* a"):
+        build_problem(scene, synthetic_target(scene), "kd,ks,lights")
