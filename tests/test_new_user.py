@@ -18,7 +18,7 @@ import pytest
 
 import diffgz
 from diffgz.errors import InputFileError
-from diffgz.meshes import area_weighted_normals, load_mesh, mesh_from_arrays
+from diffgz.meshes import load_mesh, mesh_from_arrays
 
 ROOT = Path(__file__).resolve().parents[1]
 
