@@ -146,7 +146,8 @@ def test_several_targets_share_the_parameters():
     relit = eqx.tree_at(lambda s: s.lights.color, scene, scene.lights.color[::-1])
     targets = [synthetic_target(scene), synthetic_target(relit)]
     problem = build_problem([scene, relit], targets, "kd,ks,spec", "kd=0.3,ks=0.6,spec=8")
-    assert problem.n_residuals == 2 * 48 * 48 * 3
+    covered = int(np.sum(np.asarray(diffgz.rasterize(scene).background) < 1))  # the default mask: foreground
+    assert 0 < covered < 48 * 48 and problem.n_residuals == 2 * covered * 3
     result = solve(problem, "lm", truth=problem.spec.q_of_scene(scene))
     assert result.history[-1]["param_error"] < 1e-4
 
