@@ -4,8 +4,8 @@ next process (a fraction of that).
 
 The cache lives in ``$DIFFGZ_CACHE_DIR``, or else ``$XDG_CACHE_HOME/diffgz/jax`` (by
 default ``~/.cache/diffgz/jax``). ``DIFFGZ_CACHE=0`` (or the command lines' ``--no-cache``)
-turns it off; so does a cache directory the caller has already chosen for JAX, which is
-left as it is. The rasterizer's CPU kernels are FFI targets (``diffgz.kernel``), so the
+turns it off. A cache directory the caller has already chosen for JAX is used as it is.
+The rasterizer's CPU kernels are FFI targets (``diffgz.kernel``), so the
 programs that call them are cached too; Numba keeps the kernels' machine code in a cache
 of its own. Nothing is evicted (JAX's size limit needs the filelock package): delete the
 directory to reclaim it.
@@ -34,7 +34,9 @@ def enabled_by_environment() -> bool:
     return os.environ.get("DIFFGZ_CACHE", "1").strip().lower() not in ("0", "off", "no", "false")
 
 
-def enable_compilation_cache(path: str | os.PathLike | None = None, *, force: bool = False) -> Path | None:
+def enable_compilation_cache(
+    path: str | os.PathLike | None = None, *, force: bool = False
+) -> Path | None:
     """Turn on JAX's persistent compilation cache in ``path`` (default ``cache_dir()``) and
     return the directory in use; None where it is off (``DIFFGZ_CACHE=0``, unless
     ``force``). A directory already set for JAX (``JAX_COMPILATION_CACHE_DIR`` or

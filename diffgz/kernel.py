@@ -3,7 +3,8 @@
 
 These steps need no gradient (their inputs pass ``stop_gradient``), so they may run outside
 XLA: here as Numba loops, called by XLA through its typed FFI (``jax.ffi.ffi_call`` of a
-Numba ``cfunc`` that reads XLA's call frame), that visit each (triangle, pixel) pair once, in triangle order, keeping a running z-buffer or a running top-K per pixel. XLA's CPU
+Numba ``cfunc`` that reads XLA's call frame), that visit each (triangle, pixel) pair once,
+in triangle order, keeping a running z-buffer or a running top-K per pixel. XLA's CPU
 code cannot do that: a scatter into the image runs several times slower than a loop, and a
 top-K needs K + 1 passes over the pairs. The kernels reproduce the pure-JAX path
 (``raster.select_top``) exactly: the same edge functions, depths and keys, evaluated in the
@@ -16,11 +17,11 @@ runs once per batch element; sharded inputs are gathered to one device for it.
 
 Why the FFI and not ``jax.pure_callback``: a program holding a Python callback can never be
 kept in JAX's persistent compilation cache, and each call takes the GIL and a round trip
-through Python. An FFI call names a target registered in this process (at import), so the
-program is cached like any other, and the kernel runs on XLA's thread with no Python.
-The call frame's layout is XLA's C API (``xla/ffi/api/c_api.h``, shipped with jaxlib; its
-version is read from that header). Where the header is missing, or the target cannot be
-registered, the kernels are off and the pure-JAX path runs.
+through Python. An FFI call names a target registered in this process (when it is first
+traced: ``_target``), so the program is cached like any other, and the kernel runs on XLA's
+thread with no Python. The call frame's layout is XLA's C API (``xla/ffi/api/c_api.h``,
+shipped with jaxlib; its version is read from that header). Where the header is missing,
+the kernels are off and the pure-JAX path runs.
 """
 
 from __future__ import annotations
@@ -289,7 +290,8 @@ if available:
     def _soft_call(frame, like):
         if _metadata(frame):
             return 0
-        T = _buffer(frame, _ARGS, 5, like).size
+        inv_area2 = _buffer(frame, _ARGS, 5, like)
+        T = inv_area2.size
         edges = [_buffer(frame, _ARGS, i, like).reshape((3, T)) for i in range(5)]
         z = _buffer(frame, _ARGS, 6, like).reshape((3, T))
         near, far, sigma, reach, lo, scale = _buffer(frame, _ARGS, 11, like)
@@ -298,7 +300,7 @@ if available:
         best_tri = out.reshape((width * height, out.size // (width * height)))
         best_tri[:] = T
         _soft_select(edges[0], edges[1], edges[2], edges[3], edges[4],
-                     _buffer(frame, _ARGS, 5, like), z, _buffer(frame, _ARGS, 7, _I32),
+                     inv_area2, z, _buffer(frame, _ARGS, 7, _I32),
                      _buffer(frame, _ARGS, 8, _I32), _buffer(frame, _ARGS, 9, _I32).reshape((T, 2)),
                      _buffer(frame, _ARGS, 10, _I32).reshape((T, 2)),
                      _arange(max(width, height, 16), like), width, height, near, far, sigma,
@@ -395,7 +397,8 @@ def soft_candidates(bins, setup, near, far, sigma, reach, K: int, width: int, he
     dtype = bins.x.dtype
     i32 = lambda a: a.astype(jnp.int32)  # noqa: E731
     stack = jnp.stack  # the set-up's per-edge tuples as (3, T) arrays
-    numbers = jnp.stack([jnp.asarray(v).astype(dtype) for v in (near, far, sigma, reach, lo, scale)])
+    numbers = jnp.stack([jnp.asarray(v).astype(dtype)
+                         for v in (near, far, sigma, reach, lo, scale)])  # fmt: skip
     sizes = np.array([width, height, levels, packed], np.int32)
     args = (stack(setup.xa), stack(setup.ya), stack(setup.ex), stack(setup.ey), stack(setup.inv_length2),
             setup.inv_area2, stack(setup.z), i32(setup.ok), i32(bins.n_tiles), i32(bins.box_lo),
