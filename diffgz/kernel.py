@@ -104,19 +104,61 @@ if available:
         return Ac, Bc, xu, yu, flip, A, B, A > 0 or (A == 0 and B > 0)
 
     @_jit
-    def _origin(Ac, Bc, xu, yu, flip, ox, oy):
-        e = Ac * (ox - xu) + Bc * (oy - yu)
-        return -e if flip else e
-
-    @_jit
     def _passes(e, top_left):
         return e > 0 or (e == 0 and top_left)
+
+    @_jit
+    def _span_bound(A, B, xu, yu, c, py, lo, hi):
+        """[lo, hi] narrowed to row py's pixels px where A (px - xu) + B (py - yu) >= -c,
+        worked out in float64."""
+        a, b = float(A), float(B)
+        if not abs(a) > 0:
+            return lo, hi
+        bound = float(xu) - b * (float(py) - float(yu)) / a
+        if bound != bound:  # nan
+            return lo, hi
+        if a > 0:
+            return max(lo, bound - c / a), hi
+        return lo, min(hi, bound - c / a)
+
+    @_jit
+    def _row_span(edges, py, x_lo, x_hi):
+        """[first, last]: the pixels of row py inside [x_lo, x_hi] where every edge (A, B,
+        xu, yu, c) has A (px - xu) + B (py - yu) >= -c (last < first when there is none).
+        The kernels pass a c that makes this a conservative bound: the exact test is still
+        made at every pixel kept, so the bound only skips pixels that would fail it."""
+        lo, hi = float(x_lo), float(x_hi)
+        for A, B, xu, yu, c in edges:
+            lo, hi = _span_bound(A, B, xu, yu, c, py, lo, hi)
+        if not lo <= hi:
+            return 0, -1
+        return int(np.ceil(lo)), int(np.floor(hi))
+
+    @_jit
+    def _slack(A, B, pixels, size):
+        """c for ``_row_span``: ``pixels`` pixels along the row (the edge's own margin), plus
+        ``size`` times |A| + |B| for the rounding of the exact test."""
+        a, b = abs(float(A)), abs(float(B))
+        return pixels * a + size * (a + b)
+
+    @_jit
+    def _coordinate_size(x, y, t, width, height):
+        """1e-4 of the size of triangle t's coordinates: the rounding of an edge function at
+        a pixel is some ulps of that, far below it."""
+        size = float(width + height)
+        for k in range(3):
+            size += abs(float(x[k, t])) + abs(float(y[k, t]))
+        return 1e-4 * size
 
     @_jit
     def _zbuffer(x, y, z, area2, n_tiles, box_lo, box_hi, offsets, tile, width, height, winner):
         """raster.rasterize_hard's fragments, one triangle at a time: winner (H * W,) int32
         gets the triangle of least depth (strictly less: the earlier one on equal depth).
-        offsets[i] is i in the coordinates' dtype, so that every operation stays in it."""
+        offsets[i] is i in the coordinates' dtype, so that every operation stays in it.
+
+        Each row of a triangle's box is walked only over the pixels that a float64 bound
+        lets through (``_row_span``); every pixel left is tested as the pure-JAX path tests
+        it (``raster.edge_values``, ``raster.plane_depth``), in the coordinates' dtype."""
         one = offsets[1]
         zbuf = np.empty(width * height, x.dtype)
         zbuf[:] = one
@@ -128,41 +170,63 @@ if available:
             Ac0, Bc0, xu0, yu0, f0, A0, B0, tl0 = _edge(x, y, t, 1, 2, negative)
             Ac1, Bc1, xu1, yu1, f1, A1, B1, tl1 = _edge(x, y, t, 2, 0, negative)
             Ac2, Bc2, xu2, yu2, f2, A2, B2, tl2 = _edge(x, y, t, 0, 1, negative)
-            dZ1, dZ2 = z[t, 1] - z[t, 0], z[t, 2] - z[t, 0]
+            s0, s1, s2 = (-one if f0 else one), (-one if f1 else one), (-one if f2 else one)
+            x0, y0, z0 = x[t, 0], y[t, 0], z[t, 0]
+            dZ1, dZ2 = z[t, 1] - z0, z[t, 2] - z0
             area = abs(area2[t])
             safe_area = area if area > 0 else one
             zx = (A1 * dZ1 + A2 * dZ2) / safe_area
             zy = (B1 * dZ1 + B2 * dZ2) / safe_area
             x_lo, y_lo, x_hi, y_hi = box_lo[t, 0], box_lo[t, 1], box_hi[t, 0], box_hi[t, 1]
-            for ty in range(y_lo // tile, y_hi // tile + 1):
-                oy = offsets[ty * tile]
-                for tx in range(x_lo // tile, x_hi // tile + 1):
-                    ox = offsets[tx * tile]
-                    E0 = _origin(Ac0, Bc0, xu0, yu0, f0, ox, oy)
-                    E1 = _origin(Ac1, Bc1, xu1, yu1, f1, ox, oy)
-                    E2 = _origin(Ac2, Bc2, xu2, yu2, f2, ox, oy)
-                    z0 = z[t, 0] + (E1 * dZ1 + E2 * dZ2) / safe_area
-                    for py in range(max(y_lo, ty * tile), min(y_hi + 1, ty * tile + tile)):
-                        fdy = offsets[py - ty * tile]
-                        for px in range(max(x_lo, tx * tile), min(x_hi + 1, tx * tile + tile)):
-                            fdx = offsets[px - tx * tile]
-                            if (_passes(E0 + A0 * fdx + B0 * fdy, tl0)
-                                    and _passes(E1 + A1 * fdx + B1 * fdy, tl1)
-                                    and _passes(E2 + A2 * fdx + B2 * fdy, tl2)):  # fmt: skip
-                                zp = z0 + zx * fdx + zy * fdy
-                                pix = py * width + px
-                                if zp < zbuf[pix]:
-                                    zbuf[pix] = zp
-                                    winner[pix] = t
+            # Rows walked where the edges can pass, with a pixel to spare (``_row_span``).
+            size = _coordinate_size(x.T, y.T, t, width, height)
+            edges = ((A0, B0, xu0, yu0, _slack(A0, B0, 1.0, size)),
+                     (A1, B1, xu1, yu1, _slack(A1, B1, 1.0, size)),
+                     (A2, B2, xu2, yu2, _slack(A2, B2, 1.0, size)))  # fmt: skip
+            for py in range(y_lo, y_hi + 1):
+                first, last = _row_span(edges, py, x_lo, x_hi)
+                fy = offsets[py]
+                r0, r1, r2 = Bc0 * (fy - yu0), Bc1 * (fy - yu1), Bc2 * (fy - yu2)
+                z_row = z0 + zy * (fy - y0)
+                for px in range(first, last + 1):
+                    fx = offsets[px]
+                    if (_passes((Ac0 * (fx - xu0) + r0) * s0, tl0)
+                            and _passes((Ac1 * (fx - xu1) + r1) * s1, tl1)
+                            and _passes((Ac2 * (fx - xu2) + r2) * s2, tl2)):  # fmt: skip
+                        zp = z_row + zx * (fx - x0)
+                        pix = py * width + px
+                        if zp < zbuf[pix]:
+                            zbuf[pix] = zp
+                            winner[pix] = t
 
     @_jit
-    def _soft_edge(xa, ya, ex, ey, inv_length2, inv_area2, px, py, zero, one):
-        """One edge's terms of soft.soft_terms: (barycentric, squared distance to the edge)."""
+    def _soft_bary(xa, ya, ex, ey, inv_area2, px, py):
+        """One edge's barycentric in soft.soft_terms (positive inside)."""
+        return (ex * (py - ya) - ey * (px - xa)) * inv_area2
+
+    @_jit
+    def _soft_distance2(xa, ya, ex, ey, inv_length2, px, py, zero, one):
+        """The squared distance from (px, py) to one edge, as soft.soft_terms computes it."""
         rx, ry = px - xa, py - ya
-        bary = (ex * ry - ey * rx) * inv_area2
         u = min(max((rx * ex + ry * ey) * inv_length2, zero), one)
         qx, qy = rx - u * ex, ry - u * ey
-        return bary, qx * qx + qy * qy
+        return qx * qx + qy * qy
+
+    @_jit
+    def _line_scale(ex, ey, inv_area2):
+        """1 / (|inv_area2| |edge|): a barycentric times this is the distance to the edge's
+        line (0 for a zero-length edge: never taken as far from it)."""
+        length = np.sqrt(float(ex) * float(ex) + float(ey) * float(ey))
+        scale = abs(float(inv_area2)) * length
+        return 1.0 / scale if scale > 0 else 0.0
+
+    @_jit
+    def _soft_line(xa, ya, ex, ey, sign, reach, size):
+        """An edge's line for ``_row_span``: passed where its signed distance (positive
+        inside) is above -(reach + 1) pixels, up to rounding."""
+        A, B = -ey * sign, ex * sign
+        length = np.sqrt(float(ex) * float(ex) + float(ey) * float(ey))
+        return A, B, xa, ya, (float(reach) + 1.0) * length + size * (abs(float(A)) + abs(float(B)))
 
     @_jit
     def _soft_select(xa, ya, ex, ey, inv_length2, inv_area2, z, ok, n_tiles, box_lo, box_hi,
@@ -188,25 +252,44 @@ if available:
             il0, il1, il2 = inv_length2[0, t], inv_length2[1, t], inv_length2[2, t]
             ia = inv_area2[t]
             z0, dz1, dz2 = z[0, t], z[1, t] - z[0, t], z[2, t] - z[0, t]
+            # Rows walked only where no edge's line is more than reach (and a pixel to
+            # spare) outside: beyond, the distance to the triangle is more than reach.
+            # Edge k's line function, positive inside: sign (ex (py - ya) - ey (px - xa)).
+            size = _coordinate_size(xa, ya, t, width, height)
+            sign = one if ia > 0 else -one
+            # Pixels deeper inside than sigma (and a rounding margin) have coverage 1: there
+            # the distance need not be computed. The distance to the boundary inside is the
+            # least distance to the edges' lines, a barycentric times h.
+            h0, h1, h2 = _line_scale(ex0, ey0, ia), _line_scale(ex1, ey1, ia), _line_scale(ex2, ey2, ia)
+            deep = float(sigma) + size
+            edges = (_soft_line(xa0, ya0, ex0, ey0, sign, reach, size),
+                     _soft_line(xa1, ya1, ex1, ey1, sign, reach, size),
+                     _soft_line(xa2, ya2, ex2, ey2, sign, reach, size))  # fmt: skip
             for py in range(box_lo[t, 1], box_hi[t, 1] + 1):
                 fy = offsets[py]
-                for px in range(box_lo[t, 0], box_hi[t, 0] + 1):
+                first, last = _row_span(edges, py, box_lo[t, 0], box_hi[t, 0])
+                for px in range(first, last + 1):
                     fx = offsets[px]
-                    b0, s0 = _soft_edge(xa0, ya0, ex0, ey0, il0, ia, fx, fy, zero, one)
-                    b1, s1 = _soft_edge(xa1, ya1, ex1, ey1, il1, ia, fx, fy, zero, one)
-                    b2, s2 = _soft_edge(xa2, ya2, ex2, ey2, il2, ia, fx, fy, zero, one)
-                    m = min(min(s0, s1), s2)
-                    dist = np.sqrt(m) if m > 0 else zero
-                    d = dist if (b0 > 0 and b1 > 0 and b2 > 0) else -dist
-                    if not d > -reach:
-                        continue
+                    b0 = _soft_bary(xa0, ya0, ex0, ey0, ia, fx, fy)
+                    b1 = _soft_bary(xa1, ya1, ex1, ey1, ia, fx, fy)
+                    b2 = _soft_bary(xa2, ya2, ex2, ey2, ia, fx, fy)
+                    if b0 * h0 > deep and b1 * h1 > deep and b2 * h2 > deep:
+                        u = one  # d >= sigma: the coverage is 1, whatever d's rounding
+                    else:
+                        m = min(min(_soft_distance2(xa0, ya0, ex0, ey0, il0, fx, fy, zero, one),
+                                    _soft_distance2(xa1, ya1, ex1, ey1, il1, fx, fy, zero, one)),
+                                _soft_distance2(xa2, ya2, ex2, ey2, il2, fx, fy, zero, one))  # fmt: skip
+                        dist = np.sqrt(m) if m > 0 else zero
+                        d = dist if (b0 > 0 and b1 > 0 and b2 > 0) else -dist
+                        if not d > -reach:
+                            continue
+                        u = min(max((one + d / sigma) / two, zero), one)
                     c0, c1, c2 = max(b0, zero), max(b1, zero), max(b2, zero)
                     total = c0 + c1 + c2
                     inv_total = one / (total if total > 0 else one)
                     zp = z0 + (c1 * inv_total) * dz1 + (c2 * inv_total) * dz2
                     if not (zp >= 0 and zp < 1):
                         continue
-                    u = min(max((one + d / sigma) / two, zero), one)
                     key = two * (u * u * u * (u * (c6 * u - c15) + c10)) + (far - zp) / span
                     if packed:  # select_top's packing: a quantised key
                         q = np.floor((key - lo) * scale)

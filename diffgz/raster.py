@@ -237,13 +237,14 @@ def padded_size(n: int) -> int:
     return -(-n // step) * step
 
 
-def _edges(s: Bins, tri, ox, oy):
-    """Oriented edge functions of triangles ``tri`` relative to tile origins (ox, oy).
+def _edges(s: Bins, tri):
+    """Oriented edge functions of triangles ``tri``, per edge (each (P, 3)).
 
-    Returns (A, B, E0): E(px, py) = E0 + A (px - ox) + B (py - oy), positive inside, for
-    each of the 3 edges. Each edge is first evaluated in a canonical direction (from its
-    endpoint with the smaller (y, x)), so the two triangles sharing an edge compute exactly
-    negated values and the top-left rule gives every sample on it to exactly one of them.
+    Returns (A_c, B_c, xu, yu, orient, A, B): E(px, py) = orient (A_c (px - xu) + B_c (py -
+    yu)), positive inside, with (A, B) = orient (A_c, B_c) its gradient. Each edge is first
+    set up in a canonical direction (from its endpoint with the smaller (y, x)), so the two
+    triangles sharing an edge compute exactly negated values and the top-left rule gives
+    every sample on it to exactly one of them.
     """
     X, Y = s.x[tri], s.y[tri]
     xa, ya = X[:, _A], Y[:, _A]
@@ -253,9 +254,16 @@ def _edges(s: Bins, tri, ox, oy):
     xv, yv = jnp.where(swap, xa, xb), jnp.where(swap, ya, yb)
     A_c = yu - yv
     B_c = xv - xu
-    E0_c = A_c * (ox[:, None] - xu) + B_c * (oy[:, None] - yu)
     orient = jnp.sign(s.area2[tri])[:, None] * jnp.where(swap, -1, 1).astype(X.dtype)
-    return A_c * orient, B_c * orient, E0_c * orient
+    return A_c, B_c, xu, yu, orient, A_c * orient, B_c * orient
+
+
+def edge_values(A_c, B_c, xu, yu, orient, fx, fy):
+    """E at pixel centres (fx, fy) (P, n): (P, 3, n), in one order of operations that the
+    kernel repeats (``kernel._zbuffer``): orient ((B_c (fy - yu)) + A_c (fx - xu))."""
+    col = lambda a: a[:, :, None]  # noqa: E731
+    row = col(B_c) * (fy[:, None, :] - col(yu))
+    return (col(A_c) * (fx[:, None, :] - col(xu)) + row) * col(orient)
 
 
 class Pairs(NamedTuple):
@@ -282,6 +290,12 @@ def _chunk_pairs(s: Bins, start, chunk: int, tile: int) -> Pairs:
     tx = s.tile_lo[tri, 0] + q % span_x
     ty = s.tile_lo[tri, 1] + q // span_x
     return Pairs(tri, tx * tile, ty * tile, p < s.total)
+
+
+def plane_depth(z0, zx, zy, x0, y0, fx, fy):
+    """Depth z0 + zy (fy - y0) + zx (fx - x0) of a plane through (x0, y0, z0), in the order
+    of operations that the kernel repeats (``kernel._zbuffer``)."""
+    return (z0 + zy * (fy - y0)) + zx * (fx - x0)
 
 
 def _tile_pixels(tile: int, dtype):
@@ -418,31 +432,29 @@ def rasterize_hard(
     fixed = jax.lax.stop_gradient(screen)  # the choice is discrete; bary carries gradients
     s = bin_triangles(fixed, in_front, width, height, tile)
     chunk = chunk or chunk_size(T, width, height, tile)
-    dx, dy, fdx, fdy = _tile_pixels(tile, dtype)
+    dx, dy, _, _ = _tile_pixels(tile, dtype)
     n_pix = width * height
 
     def fragments_of(i):
         pairs = _chunk_pairs(s, i * chunk, chunk, tile)
         tri, ox_i, oy_i, live = pairs
-        ox, oy = ox_i.astype(dtype), oy_i.astype(dtype)
-        A, B, E0 = _edges(s, tri, ox, oy)
+        px = ox_i[:, None] + dx
+        py = oy_i[:, None] + dy
+        fx, fy = px.astype(dtype), py.astype(dtype)
+        A_c, B_c, xu, yu, orient, A, B = _edges(s, tri)
         top_left = (A > 0) | ((A == 0) & (B > 0))
-        # Depth plane of each pair's triangle, relative to the tile origin. It interpolates
-        # depth differences from the first vertex: depths are ~0.9 and slivers have tiny
-        # areas, so interpolating z itself would cancel catastrophically (wrong winners at
-        # the teapot's lid, where slivers fan out).
-        Z = s.z[tri]
+        E = edge_values(A_c, B_c, xu, yu, orient, fx, fy)  # (P, 3, tile^2)
+        inside = jnp.all(jnp.where(top_left[:, :, None], E >= 0, E > 0), axis=1)
+        # Depth from the triangle's plane, as differences from the first vertex: depths are
+        # ~0.9 and slivers have tiny areas, so interpolating z itself would cancel
+        # catastrophically (wrong winners at the teapot's lid, where slivers fan out).
+        X, Y, Z = s.x[tri], s.y[tri], s.z[tri]
         dZ = Z - Z[:, :1]
         area = jnp.abs(s.area2[tri])
         safe_area = jnp.where(area > 0, area, 1)
         zx = jnp.sum(A * dZ, axis=1) / safe_area
         zy = jnp.sum(B * dZ, axis=1) / safe_area
-        z0 = Z[:, 0] + jnp.sum(E0 * dZ, axis=1) / safe_area
-        E = E0[:, :, None] + A[:, :, None] * fdx + B[:, :, None] * fdy  # (P, 3, tile^2)
-        inside = jnp.all(jnp.where(top_left[:, :, None], E >= 0, E > 0), axis=1)
-        z = z0[:, None] + zx[:, None] * fdx + zy[:, None] * fdy
-        px = ox_i[:, None] + dx
-        py = oy_i[:, None] + dy
+        z = plane_depth(Z[:, :1], zx[:, None], zy[:, None], X[:, :1], Y[:, :1], fx, fy)
         keep = inside & live[:, None] & pairs.in_box(s, px, py) & (z < 1)
         # The z-buffer as a top-1 of -z: the least depth wins, and among equal depths the
         # earliest triangle (the sequential strict-< rule leaves exactly that one).
