@@ -290,7 +290,7 @@ if available:
                     zp = z0 + (c1 * inv_total) * dz1 + (c2 * inv_total) * dz2
                     if not (zp >= 0 and zp < 1):
                         continue
-                    key = two * (u * u * u * (u * (c6 * u - c15) + c10)) + (far - zp) / span
+                    key = (u * u * u * (u * (c6 * u - c15) + c10)) * (two + (far - zp) / span)
                     if packed:  # select_top's packing: a quantised key
                         q = np.floor((key - lo) * scale)
                         score = float(min(max(q, 0), levels)) if np.isfinite(q) else 0.0
@@ -473,7 +473,7 @@ def soft_candidates(bins, setup, near, far, sigma, reach, K: int, width: int, he
     T = bins.x.shape[0]
     tri_bits = max(1, T.bit_length())
     key_bits = 31 - tri_bits
-    packed = key_bits >= 16
+    packed = key_bits >= 16 and bins.x.dtype == jnp.float32  # as raster.select_soft
     levels = (1 << key_bits) - 1 if packed else 0
     lo, hi = KEY_RANGE
     scale = levels / (hi - lo)

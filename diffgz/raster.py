@@ -316,7 +316,7 @@ def select_top(fragments_of, n_chunks, n_pix: int, T: int, K: int, key_range=Non
     once for all rounds (most scenes need no other; XLA's CPU code runs several times slower
     inside a loop), the others in a loop whose trip count is traced, evaluated again in
     every round (the cost of soft mode on large scenes). spare: one more round, returned as
-    a (n_pix,) bool: the pixel had more than K fragments.
+    (n_pix,) triangle ids: each pixel's best fragment after the K (T where it had no more).
 
     key_range: None for exact float keys: a round is two visits, a scatter-max of the key and
     a scatter-min of the triangle among the fragments at that maximum (the hard z-buffer).
@@ -392,7 +392,7 @@ def select_top(fragments_of, n_chunks, n_pix: int, T: int, K: int, key_range=Non
             prev_key, prev_tri = key_max, over_chunks(best_tri, jnp.full((n_pix,), T, jnp.int32))
             chosen.append(prev_tri)
     ids = jnp.stack(chosen[:K], axis=-1)
-    return (ids, chosen[K] < T) if spare else ids
+    return (ids, chosen[K]) if spare else ids
 
 
 def _pair_chunks(s: Bins, chunk: int):
@@ -486,11 +486,13 @@ def rasterize_hard(
 class SoftSelection(eqx.Module):
     """Which K triangles each pixel keeps in soft mode (not differentiable: it only chooses).
 
-    chosen: (H, W, K) triangle ids, best first, T for an empty slot; valid_tri: (T,) drawn at
-    all; truncated: as in Fragments.
+    chosen: (H, W, K) triangle ids, best first, T for an empty slot; runner_up: (H, W) the
+    best candidate after them (T where there was none), whose key the kept ones fade
+    against (``soft_fragments``); valid_tri: (T,) drawn at all; truncated: as in Fragments.
     """
 
     chosen: Int[Array, "h w k"]
+    runner_up: Int[Array, "h w"]
     valid_tri: Array
     truncated: Int[Array, ""]
 
@@ -501,8 +503,9 @@ def select_soft(screen, in_front, width: int, height: int, *, sigma, K: int,
 
     Triangles are binned with their bounding boxes grown by sigma * CUTOFF pixels, where
     coverage ends; for each (triangle, tile) pair every pixel's ``selection_key`` is
-    computed and the K largest per pixel are kept (keys closer than 3 / 2^16 or less,
-    depending on the number of triangles, count as equal: ``select_top``).
+    computed and the K largest per pixel are kept, and the best after them (the runner-up).
+    In float32, keys closer than 3 / 2^16 or less (depending on the number of triangles)
+    count as equal (``select_top``); in float64 keys are compared exactly.
     """
     T = screen.shape[0]
     dtype = screen.dtype
@@ -529,17 +532,20 @@ def select_soft(screen, in_front, width: int, height: int, *, sigma, K: int,
         pix = jnp.where(keep, py * width + px, n_pix)
         return pix.ravel(), key.ravel(), jnp.broadcast_to(tri[:, None], pix.shape).ravel()
 
+    # Keys are quantised (``select_top``) in float32 only: in float64 the kept candidates
+    # are exactly those of largest key, so that their fade (``soft_fragments``) is exact.
+    key_range = soft.KEY_RANGE if dtype == jnp.float32 else None
+
     def by_jax(*_):
-        return select_top(fragments_of, _pair_chunks(s, chunk), n_pix, T, K,
-                          key_range=soft.KEY_RANGE, spare=True)  # fmt: skip
+        return select_top(fragments_of, _pair_chunks(s, chunk), n_pix, T, K, key_range=key_range, spare=True)
 
     def by_kernel(s, setup, near, far, sigma, reach):
         best = kernel.soft_candidates(s, setup, near, far, sigma, reach, K, width, height)
-        return best[:, :K], best[:, K] < T
+        return best[:, :K], best[:, K]
 
-    chosen, more = kernel.on_cpu(by_kernel, by_jax, s, setup, near, far, jax.lax.stop_gradient(sigma), reach)
-    truncated = jnp.sum(more).astype(jnp.int32)
-    return SoftSelection(chosen.reshape(height, width, K), s.valid, truncated)
+    chosen, runner_up = kernel.on_cpu(by_kernel, by_jax, s, setup, near, far, jax.lax.stop_gradient(sigma), reach)
+    truncated = jnp.sum(runner_up < T).astype(jnp.int32)
+    return SoftSelection(chosen.reshape(height, width, K), runner_up.reshape(height, width), s.valid, truncated)
 
 
 def _vertices(a):
@@ -550,28 +556,42 @@ def _vertices(a):
 def soft_fragments(screen, selection: SoftSelection, sigma, gamma) -> Fragments:
     """Differentiable soft fragments (H, W, K) of the chosen triangles.
 
-    The work runs with the K candidates on the leading axis (contiguous arrays for XLA's CPU
-    loops); the result has them last.
+    Each kept candidate's coverage is faded by its key's margin over the runner-up's
+    (``soft.fade``), so that a candidate leaves or enters the K kept at weight 0. The work
+    runs with the K candidates on the leading axis (contiguous arrays for XLA's CPU loops);
+    the result has them last.
     """
     T = screen.shape[0]
     dtype = screen.dtype
     height, width, K = selection.chosen.shape
     tri = jnp.moveaxis(selection.chosen, -1, 0)  # (K, H, W)
     py, px = jnp.meshgrid(jnp.arange(height), jnp.arange(width), indexing="ij")
-    t = jnp.minimum(tri, T - 1)
-    setup = soft.triangles(*([col[t] for col in _vertices(screen[..., c])] for c in range(3)))
-    # The gradient of every set-up field once into memory (``safe.materialized_gradient``).
-    setup = materialized_gradient(setup)
-    d, bary, z, ok = soft.soft_terms(setup, px.astype(dtype), py.astype(dtype))
+    px, py = px.astype(dtype), py.astype(dtype)
     reach = jax.lax.stop_gradient(soft.CUTOFF * sigma)
-    valid = (tri < T) & selection.valid_tri[t] & ok & (d > -reach)
     near, far = soft.depth_range(screen, selection.valid_tri)
+
+    def terms(tri):
+        t = jnp.minimum(tri, T - 1)
+        setup = soft.triangles(*([col[t] for col in _vertices(screen[..., c])] for c in range(3)))
+        # The gradient of every set-up field once into memory (``safe.materialized_gradient``).
+        d, bary, z, ok = soft.soft_terms(materialized_gradient(setup), px, py)
+        valid = (tri < T) & selection.valid_tri[t] & ok & (d > -reach)
+        return d, bary, z, valid
+
+    d, bary, z, valid = terms(tri)
     # Materialised: aggregate reads each candidate's terms in every pair it forms, and z'
     # must be computed once (``soft.aggregate``).
     d, z, z_prime = materialized((d, z, soft.inverse_depth(z, near, far)))
+    d_next, _, z_next, valid_next = terms(selection.runner_up)
+    d_next, z_next = materialized((d_next, soft.inverse_depth(z_next, near, far)))
+    # The keys into memory as well: the fade amplifies their rounding (by up to 1.5 / FADE),
+    # which must not depend on how XLA fuses the program (under vmap, differently).
+    keys = materialized((jnp.where(valid, soft.selection_key(d, z_prime, sigma), 0),
+                         jnp.where(valid_next, soft.selection_key(d_next, z_next, sigma), 0)))  # fmt: skip
+    faded = soft.fade(*keys)
     # The weights into memory too: fused into shading, their rounding (amplified by 1 / gamma)
     # would depend on what the caller does with the image.
-    weight, background = materialized(soft.aggregate(d, z_prime, valid, sigma, gamma))
+    weight, background = materialized(soft.aggregate(d, z_prime, valid, sigma, gamma, faded))
 
     def last(a):  # (K, ...) to (..., K)
         return jnp.moveaxis(a, 0, -1)

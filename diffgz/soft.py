@@ -43,11 +43,25 @@ triangle whose vertices are collinear in model space but, after the float projec
 exactly on screen) shows as a line of coverage up to 1/2 whatever its width; only an exactly
 zero screen area draws nothing.
 
-Discontinuities, by construction: coverage has compact support, so there is none at its
-reach; only the K candidates of largest selection_key are kept per pixel (the count of
-pixels that had more is reported in Fragments.truncated), so a candidate entering or leaving
-the K is a jump; triangles with zero area or a vertex behind the eye draw nothing. Kinks
-(continuous, one-sided derivatives): d where the nearest edge changes (its gradient at d = 0
+Candidates: a pixel keeps the K of largest selection key D (2 + z') (coverage first, then
+nearness) and notes the best one after them, the runner-up. Each kept candidate's coverage
+is scaled by ``fade``, a smoothstep of its key's relative margin over the runner-up's, so
+that a candidate has faded to 0 by the time its key falls to the runner-up's and they swap:
+the image is continuous where the K kept change. Pixels with K candidates or fewer are not
+faded. The price: where more than K candidates have keys within FADE of each other, the
+last kept ones count for less, and with K = 1 the background shows through a pixel whose
+two best layers are that close (use K >= 2 where layers nearly coincide).
+
+Discontinuities left, all of them hard geometry: a triangle with a vertex crossing behind
+the eye, or with exactly zero screen area, draws nothing. Besides: in float32 the selection
+keys are quantised (``raster.select_top``), so two candidates whose keys differ by less
+than a quantum (3 / 2^16 or finer) may be kept in the wrong order, a jump of at most about
+a quantum / FADE in their coverage (float64 keys are exact); and the lighting's sign rule
+(``lighting``) switches a light off where N.L or N.E crosses 0, a jump in the shading, not
+in the coverage. Coverage has compact support, so there is no jump at its reach, and
+binning never cuts off a triangle whose coverage of a pixel is above 0.
+
+Kinks (continuous, one-sided derivatives): d where the nearest edge changes (its gradient at d = 0
 exactly is 0), the clipped barycentrics where a clip starts, min(1, .) in T and alpha, and
 the depth range (z_near, z_far: a min and a max over vertices) where two vertices tie for
 nearest or farthest (JAX splits the gradient between them).
@@ -168,23 +182,41 @@ def coverage(d, sigma):
 
 
 KEY_RANGE = (0.0, 3.0)  # of selection_key
+FADE = 1 / 32  # relative key margin over the runner-up below which a kept candidate fades
 
 
 def selection_key(d, z_prime, sigma):
-    """Which K candidates a pixel keeps: coverage first, then nearness (z' in [0, 1]); in
-    KEY_RANGE."""
-    return 2 * coverage(d, sigma) + z_prime
+    """Which K candidates a pixel keeps: D (2 + z'), coverage first, then nearness (z' in
+    [0, 1]); in KEY_RANGE, and 0 where the coverage is 0."""
+    return coverage(d, sigma) * (2 + z_prime)
 
 
-def aggregate(d, z_prime, valid, sigma, gamma):
+def fade(key, runner_up_key):
+    """How much of each kept candidate's coverage counts (K, ...): a smoothstep of its
+    relative key margin over the best candidate not kept, (key - runner_up_key) / key, over
+    [0, FADE]. A candidate about to leave the K kept (its key down to the runner-up's) has
+    faded to 0, and one entering starts from 0, so that the image is continuous where the
+    K change. The runner-up's key is 0 where there is none: every key is then above it by
+    itself, so that a pixel with K candidates or fewer is not faded, and a runner-up whose
+    coverage falls to 0 (leaving the candidates) makes no jump. Where a key is 0 the
+    candidate's coverage is 0 and the fade does not matter (1)."""
+    safe_key = jnp.where(key > 0, key, 1)
+    margin = jnp.where(key > 0, (key - runner_up_key) / safe_key, 1)
+    t = jnp.clip(margin / FADE, 0, 1)
+    return t * t * (3 - 2 * t)
+
+
+def aggregate(d, z_prime, valid, sigma, gamma, faded=None):
     """Fragment weights (K, ...) and background weight (...) from K candidates, each of
     d, z_prime and valid (K, ...): the candidates on the leading axis, so that each is a
-    contiguous array.
+    contiguous array. faded: ``fade`` (K, ...), which scales each candidate's coverage.
 
     See the module docstring for the formulas; invalid slots weigh exactly 0.
     """
     K = d.shape[0]
     D = [jnp.where(valid[k], coverage(d[k], sigma), 0) for k in range(K)]
+    if faded is not None:
+        D = [D_k * faded[k] for k, D_k in enumerate(D)]
     # occlusion_k = sum_{j != k} D_j P_jk, with P_jk = sigmoid((z'_j - z'_k) / gamma) the
     # soft "j is nearer than k" (a two-way softmax of z' / gamma) and P_kj = 1 - P_jk:
     # K (K - 1) / 2 sigmoids, written out (K is static and small). z_prime should be

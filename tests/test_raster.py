@@ -188,12 +188,14 @@ def test_select_top_quantised_keys_keep_order_and_ties(T):
     exact = raster.select_top(chunks, n_chunks, n_pix, T, 4)
     packed = raster.select_top(chunks, n_chunks, n_pix, T, 4, key_range=(0.0, 3.0))
     np.testing.assert_array_equal(np.asarray(packed), np.asarray(exact))
-    _, more = raster.select_top(chunks, n_chunks, n_pix, T, 4, key_range=(0.0, 3.0), spare=True)
+    _, runner_up = raster.select_top(chunks, n_chunks, n_pix, T, 4, key_range=(0.0, 3.0), spare=True)
     counts = np.bincount(np.asarray(pix), minlength=n_pix + 1)[:n_pix]
-    np.testing.assert_array_equal(np.asarray(more), counts > 4)
+    np.testing.assert_array_equal(np.asarray(runner_up) < T, counts > 4)
     # Against a sort, pixel by pixel: key descending, then the lower triangle.
     p, k, t = np.asarray(pix), np.asarray(key), np.asarray(tri)
     for q in range(n_pix):
         mine = sorted(zip(-k[p == q], t[p == q]))[:4]
         want = [tt for _, tt in mine] + [T] * (4 - len(mine))
         assert list(np.asarray(packed)[q]) == want
+        fifth = sorted(zip(-k[p == q], t[p == q]))[4:5]
+        assert int(runner_up[q]) == (fifth[0][1] if fifth else T)

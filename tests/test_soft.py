@@ -188,16 +188,25 @@ def test_compact_fragments_shade_as_dense(mode):
         jax.block_until_ready(diffgz.compact(dense, size=8))
 
 
-def test_vmap_over_cameras_and_lights():
-    scene = default_scene(32, 32)
-    positions = jnp.array([[13.2, -8.7, -14.8], [12.0, -9.5, -15.5]])
+@pytest.mark.parametrize("dtype", ["float32", "float64"])
+def test_vmap_over_cameras_and_lights(dtype):
+    with jax.enable_x64(dtype == "float64"):
+        _vmap_over_cameras_and_lights(jnp.dtype(dtype))
+
+
+def _vmap_over_cameras_and_lights(dtype):
+    scene = default_scene(32, 32, dtype=dtype)
+    positions = jnp.array([[13.2, -8.7, -14.8], [12.0, -9.5, -15.5]], dtype)
 
     def at_camera(p):
         return diffgz.render(eqx.tree_at(lambda s: s.camera.position, scene, p), "soft")
 
     batch = jax.vmap(at_camera)(positions)
+    # The batched program rounds differently; in float32 the weights amplify that by up to
+    # 1 / gamma (and the fade of candidates near the K kept by up to 1.5 / soft.FADE).
+    atol = 1e-4 if dtype == jnp.float32 else 1e-11
     for i in range(2):
-        np.testing.assert_allclose(np.asarray(batch[i]), np.asarray(at_camera(positions[i])), atol=1e-5)
+        np.testing.assert_allclose(np.asarray(batch[i]), np.asarray(at_camera(positions[i])), atol=atol)
     colors = jnp.stack([scene.lights.color, 0.5 * scene.lights.color])
     lit = jax.vmap(lambda c: diffgz.render(eqx.tree_at(lambda s: s.lights.color, scene, c)))(colors)
     assert lit.shape == (2, 32, 32, 3) and float(lit[0].sum()) > float(lit[1].sum())
