@@ -582,12 +582,17 @@ def soft_fragments(screen, selection: SoftSelection, sigma, gamma) -> Fragments:
     # Materialised: aggregate reads each candidate's terms in every pair it forms, and z'
     # must be computed once (``soft.aggregate``).
     d, z, z_prime = materialized((d, z, soft.inverse_depth(z, near, far)))
-    d_next, _, z_next, valid_next = terms(selection.runner_up)
-    d_next, z_next = materialized((d_next, soft.inverse_depth(z_next, near, far)))
-    # The keys into memory as well: the fade amplifies their rounding (by up to 1.5 / FADE),
-    # which must not depend on how XLA fuses the program (under vmap, differently).
-    keys = materialized((jnp.where(valid, soft.selection_key(d, z_prime, sigma), 0),
-                         jnp.where(valid_next, soft.selection_key(d_next, z_next, sigma), 0)))  # fmt: skip
+
+    def runner_up_key(runner_up):
+        d_next, _, z_next, valid_next = terms(runner_up)
+        return jnp.where(valid_next, soft.selection_key(d_next, soft.inverse_depth(z_next, near, far), sigma), 0)
+
+    # Only where some pixel had more than K candidates (elsewhere no candidate fades).
+    key_next = jax.lax.cond(selection.truncated > 0, runner_up_key, lambda r: jnp.zeros(r.shape, dtype),
+                            selection.runner_up)  # fmt: skip
+    # The keys into memory: the fade amplifies their rounding (by up to 1.5 / FADE), which
+    # should not depend on how XLA fuses the rest of the program.
+    keys = materialized((jnp.where(valid, soft.selection_key(d, z_prime, sigma), 0), key_next))
     faded = soft.fade(*keys)
     # The weights into memory too: fused into shading, their rounding (amplified by 1 / gamma)
     # would depend on what the caller does with the image.
