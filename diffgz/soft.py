@@ -182,7 +182,7 @@ def coverage(d, sigma):
 
 
 KEY_RANGE = (0.0, 3.0)  # of selection_key
-FADE = 1 / 32  # relative key margin over the runner-up below which a kept candidate fades
+FADE = 1 / 8  # relative key margin over the runner-up below which a kept candidate fades
 
 
 def selection_key(d, z_prime, sigma):
