@@ -151,7 +151,7 @@ if available:
         return 1e-4 * size
 
     @_jit
-    def _zbuffer(x, y, z, area2, n_tiles, box_lo, box_hi, offsets, tile, width, height, winner):
+    def _zbuffer(x, y, z, area2, n_tiles, box_lo, box_hi, offsets, width, height, winner):
         """raster.rasterize_hard's fragments, one triangle at a time: winner (H * W,) int32
         gets the triangle of least depth (strictly less: the earlier one on equal depth).
         offsets[i] is i in the coordinates' dtype, so that every operation stays in it.
@@ -359,14 +359,14 @@ if available:
             return 0
         x = _buffer(frame, _ARGS, 0, like)
         T = x.size // 3
-        tile, width, height = _buffer(frame, _ARGS, 7, _I32)
+        width, height = _buffer(frame, _ARGS, 7, _I32)
         winner = _buffer(frame, _RETS, 0, _I32)
         winner[:] = T
         _zbuffer(x.reshape((T, 3)), _buffer(frame, _ARGS, 1, like).reshape((T, 3)),
                  _buffer(frame, _ARGS, 2, like).reshape((T, 3)), _buffer(frame, _ARGS, 3, like),
                  _buffer(frame, _ARGS, 4, _I32), _buffer(frame, _ARGS, 5, _I32).reshape((T, 2)),
                  _buffer(frame, _ARGS, 6, _I32).reshape((T, 2)),
-                 _arange(max(width, height) + tile, like), tile, width, height, winner)  # fmt: skip
+                 _arange(max(width, height), like), width, height, winner)  # fmt: skip
         return 0
 
     @_jit
@@ -456,12 +456,12 @@ def _call(name, result, *args):
     return jax.ffi.ffi_call(name, result, vmap_method="sequential")(*args)
 
 
-def zbuffer(bins, width: int, height: int, tile: int):
+def zbuffer(bins, width: int, height: int):
     """The hard z-buffer's winners (H * W,) int32 (T where nothing is drawn) of binned
     triangles (``raster.Bins``), as ``raster.rasterize_hard``'s pure-JAX path finds them."""
     i32 = lambda a: a.astype(jnp.int32)  # noqa: E731
     result = jax.ShapeDtypeStruct((width * height,), jnp.int32)
-    sizes = np.array([tile, width, height], np.int32)
+    sizes = np.array([width, height], np.int32)
     return _call(_target("zbuffer", bins.x.dtype), result, bins.x, bins.y, bins.z, bins.area2,
                  i32(bins.n_tiles), i32(bins.box_lo), i32(bins.box_hi), sizes)  # fmt: skip
 

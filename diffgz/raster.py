@@ -298,11 +298,10 @@ def plane_depth(z0, zx, zy, x0, y0, fx, fy):
     return (z0 + zy * (fy - y0)) + zx * (fx - x0)
 
 
-def _tile_pixels(tile: int, dtype):
-    """Pixel offsets (dx, dy) inside a tile, row-major, as int32 and as floats."""
+def _tile_pixels(tile: int):
+    """Pixel offsets (dx, dy) inside a tile, row-major, int32."""
     d = jnp.arange(tile, dtype=jnp.int32)
-    dx, dy = jnp.tile(d, tile), jnp.repeat(d, tile)
-    return dx, dy, dx.astype(dtype), dy.astype(dtype)
+    return jnp.tile(d, tile), jnp.repeat(d, tile)
 
 
 def select_top(fragments_of, n_chunks, n_pix: int, T: int, K: int, key_range=None, spare=False):
@@ -432,7 +431,7 @@ def rasterize_hard(
     fixed = jax.lax.stop_gradient(screen)  # the choice is discrete; bary carries gradients
     s = bin_triangles(fixed, in_front, width, height, tile)
     chunk = chunk or chunk_size(T, width, height, tile)
-    dx, dy, _, _ = _tile_pixels(tile, dtype)
+    dx, dy = _tile_pixels(tile)
     n_pix = width * height
 
     def fragments_of(i):
@@ -465,7 +464,7 @@ def rasterize_hard(
         return select_top(fragments_of, _pair_chunks(s, chunk), n_pix, T, 1)[:, 0]
 
     def by_kernel(s):
-        return kernel.zbuffer(s, width, height, tile)
+        return kernel.zbuffer(s, width, height)
 
     winner = kernel.on_cpu(by_kernel, by_jax, s).reshape(height, width)
     covered = winner < T
@@ -516,7 +515,7 @@ def select_soft(screen, in_front, width: int, height: int, *, sigma, K: int,
     # The triangle set-up once per triangle; each chunk gathers its pairs' rows.
     setup = soft.triangles(*(_vertices(fixed[..., c]) for c in range(3)))
     near, far = soft.depth_range(fixed, s.valid)
-    dx, dy, _, _ = _tile_pixels(tile, dtype)
+    dx, dy = _tile_pixels(tile)
     n_pix = width * height
 
     def fragments_of(i):
