@@ -591,8 +591,9 @@ def soft_fragments(screen, selection: SoftSelection, sigma, gamma) -> Fragments:
                             selection.runner_up)  # fmt: skip
     # The keys into memory: the fade amplifies their rounding (by up to 1.5 / FADE), which
     # should not depend on how XLA fuses the rest of the program.
-    keys = materialized((jnp.where(valid, soft.selection_key(d, z_prime, sigma), 0), key_next))
-    faded = soft.fade(*keys)
+    covered = jnp.where(valid, soft.coverage(d, sigma), 0)
+    keys = materialized((covered * (2 + z_prime), key_next))  # soft.selection_key
+    faded = soft.fade(*keys, covered, gamma)
     # The weights into memory too: fused into shading, their rounding (amplified by 1 / gamma)
     # would depend on what the caller does with the image.
     weight, background = materialized(soft.aggregate(d, z_prime, valid, sigma, gamma, faded))
