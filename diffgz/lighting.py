@@ -25,6 +25,7 @@ def lighting(
     light_dir: Float[Array, "l 3"],
     light_color: Float[Array, "l 3"],
     ambient: Float[Array, "3"],
+    sign_width=None,
 ) -> Float[Array, "... 3"]:
     """Colour of surface points with unit image-space normals N, clamped to [0, 1].
 
@@ -34,6 +35,11 @@ def lighting(
     unchanged (R = 2 (N.L) N - L is even in N), so only N.L changes sign.
     At the rule's boundaries (N.L or N.E crossing 0) the colour jumps; the gradient is that
     of the side the point is on, and 0 in N and L at exactly 0 (the light adds nothing).
+
+    sign_width (soft mode; None: the rule as it is): the rule smoothed, each light weighed
+    by ``sign_gate``, which is the rule itself where |N.L| and |N.E| are both at least
+    sign_width and ramps continuously (C1) to 0 at either boundary, so that the colour is
+    continuous in N and L everywhere; it goes to the rule as sign_width goes to 0.
     The clamps (R.E to [0, 1], the colour to [0, 1]) have zero gradient where they are
     active and, exactly at their ends, half the slope (JAX's rule for min/max ties); at
     R.E = 0 the power's own derivative is 0 (``safe_pow``), so the highlight's gradient is 0
@@ -47,16 +53,23 @@ def lighting(
     # 10), and one colour channel at a time: written out rather than as contractions or
     # broadcasts over a trailing axis of 3, which compile to slow reductions on the CPU
     # (in the gradient, too).
+    if sign_width is not None:
+        width = jnp.where(sign_width > 0, sign_width, 1)  # gamma > 0 is checked by rasterize
     diffuse, specular = [], []
     for l in range(light_dir.shape[0]):
         L = light_dir[l]
         NL = Nx * L[0] + Ny * L[1] + Nz * L[2]
-        contributes = ((NL > 0) & (NE > 0)) | ((NL < 0) & (NE < 0))
-        diffuse.append(jnp.where(contributes, jnp.abs(NL), 0))
+        if sign_width is None:
+            contributes = ((NL > 0) & (NE > 0)) | ((NL < 0) & (NE < 0))
+            weigh = lambda term: jnp.where(contributes, term, 0)  # noqa: E731
+        else:
+            gate = sign_gate(NL, NE, width)
+            weigh = lambda term: gate * term  # noqa: E731
+        diffuse.append(weigh(jnp.abs(NL)))
         if Ks is not None:  # static: a scene without a specular term evaluates no power
             # R.E = -R_z = L_z - 2 (N.L) N_z, independent of the flip.
             RE = jnp.clip(L[2] - 2 * NL * Nz, 0, 1)
-            specular.append(jnp.where(contributes, safe_pow(RE, spec), 0))
+            specular.append(weigh(safe_pow(RE, spec)))
     if diffuse:
         # Per-light terms once into memory: the three channels below would each redo them.
         terms = materialized(jnp.stack(diffuse + specular, axis=-1))
@@ -75,8 +88,22 @@ def lighting(
     return jnp.stack(channels, axis=-1)
 
 
-def shade_vertices(normals_image, material, lights, ambient):
-    """Lighting at unit image-space normals of any shape (..., 3)."""
+def _ramp(x):
+    """The smoothstep 3t^2 - 2t^3 of t = x clipped to [0, 1]: 0 for x <= 0, 1 for x >= 1."""
+    t = jnp.clip(x, 0, 1)
+    return t * t * (3 - 2 * t)
+
+
+def sign_gate(NL, NE, width):
+    """How much a light counts under the smoothed sign rule: ramp(N.L / w) ramp(N.E / w) +
+    ramp(-N.L / w) ramp(-N.E / w), ``_ramp`` the smoothstep on [0, 1]. 1 where N.L and N.E
+    have one sign and both magnitudes are at least w, 0 where their signs differ or either
+    is 0: the rule, continuous (and C1) in between."""
+    return _ramp(NL / width) * _ramp(NE / width) + _ramp(-NL / width) * _ramp(-NE / width)
+
+
+def shade_vertices(normals_image, material, lights, ambient, sign_width=None):
+    """Lighting at unit image-space normals of any shape (..., 3); sign_width: ``lighting``."""
     return lighting(
         normals_image,
         material.ka,
@@ -86,6 +113,7 @@ def shade_vertices(normals_image, material, lights, ambient):
         lights.direction,
         lights.color,
         ambient,
+        sign_width,
     )
 
 

@@ -148,7 +148,8 @@ def shade(fragments: Fragments, scene: Scene) -> jax.Array:
     normal (HW4 slides); with no directional light, the GZ_RGB_COLOR colour in
     ``mesh.colors`` where there is one (HW3 behaviour). Gouraud ("color"): shade the
     vertices, interpolate the colours. Phong ("normals"): interpolate the normals,
-    re-normalise, shade every fragment.
+    re-normalise, shade every fragment. Soft fragments smooth the lighting's sign rule over
+    their ``sign_width`` (gamma), so that the soft image is continuous in the normals.
 
     Shading costs what is on screen: dense Gouraud and Phong fragments are shaded as the
     rows of the pixels drawn (soft: the slots occupied), listed at one of a few static
@@ -173,7 +174,7 @@ def _shade(fragments: Fragments, scene: Scene) -> jax.Array:
         return jnp.broadcast_to(background, (scene.height, scene.width, 3))
     scene = _unfolded(scene)
     N = image_normals(scene)
-    light = (scene.material, scene.lights, scene.ambient)
+    light = (scene.material, scene.lights, scene.ambient, fragments.sign_width)
     if scene.interp == "flat":
         if scene.lights.direction.shape[0] == 0 and scene.mesh.colors is not None:
             colors = scene.mesh.colors

@@ -45,6 +45,9 @@ class Fragments(eqx.Module):
                  which only the K of largest ``soft.selection_key`` were kept (soft mode; 0
                  in hard mode).
     n_triangles: static, the scene's triangle count T.
+    sign_width:  () the width over which shading smooths the lighting's sign rule
+                 (``lighting.lighting``): gamma in soft mode, so that the soft image is
+                 continuous in the normals too; None in hard mode (the rule as it is).
 
     ``rasterize`` always returns this dense layout, under jit or not. ``compact`` lists the
     same fragments as rows for the pixels that have any (``pixel`` and ``image_shape`` set;
@@ -58,6 +61,7 @@ class Fragments(eqx.Module):
     background: Float[Array, "h w"]
     truncated: Int[Array, ""]
     n_triangles: int = eqx.field(static=True)
+    sign_width: Float[Array, ""] | None = None
     pixel: Int[Array, "f"] | None = None
     image_shape: tuple | None = eqx.field(static=True, default=None)
     slots: bool = eqx.field(static=True, default=False)
@@ -150,6 +154,7 @@ def list_rows(fragments: Fragments, size: int) -> Fragments:
         background=jnp.zeros(size, fragments.weight.dtype) if K > 1 else take(fragments.background, 1),
         truncated=fragments.truncated,
         n_triangles=fragments.n_triangles,
+        sign_width=fragments.sign_width,
         pixel=pixel.astype(jnp.int32),
         image_shape=(H, W),
         slots=K > 1,
@@ -610,6 +615,7 @@ def soft_fragments(screen, selection: SoftSelection, sigma, gamma) -> Fragments:
         background=background,
         truncated=selection.truncated,
         n_triangles=T,
+        sign_width=jnp.asarray(gamma, dtype),
     )
 
 

@@ -59,10 +59,13 @@ Discontinuities left, all of them hard geometry: a triangle with a vertex crossi
 the eye, or with exactly zero screen area, draws nothing. Besides: in float32 the selection
 keys are quantised (``raster.select_top``), so two candidates whose keys differ by less
 than a quantum (3 / 2^16 or finer) may be kept in the wrong order, a jump of at most about
-a quantum / FADE in their coverage (float64 keys are exact); and the lighting's sign rule
-(``lighting``) switches a light off where N.L or N.E crosses 0, a jump in the shading, not
-in the coverage. Coverage has compact support, so there is no jump at its reach, and
-binning never cuts off a triangle whose coverage of a pixel is above 0.
+a quantum / FADE in their coverage (float64 keys are exact). Soft fragments carry gamma
+as their ``sign_width``: shading smooths the lighting's sign rule over |N.L|, |N.E| < gamma
+(``lighting.sign_gate``), where the hard rule switches a light off with a jump. Coverage has
+compact support, so there is no jump at its reach, and binning never cuts off a triangle
+whose coverage of a pixel is above 0. Steep but continuous: Phong normals interpolated
+between nearly opposite vertex normals (the course's teapot has such triangles) are
+re-normalised from a short vector, and turn fast there.
 
 Kinks (continuous, one-sided derivatives): d where the nearest edge changes (its gradient at d = 0
 exactly is 0), the clipped barycentrics where a clip starts, min(1, .) in T and alpha, and

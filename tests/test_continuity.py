@@ -17,8 +17,11 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+import diffgz
 from diffgz import raster
 from diffgz.compose import compose
+from diffgz.lighting import lighting
+from diffgz.presets import default_scene
 
 W = H = 20
 LAYERS = 7
@@ -99,3 +102,60 @@ def test_soft_gradient_matches_central_differences_on_crossing_layers(K):
                 fd = float(loss(screen + h * v)[0] - loss(screen - h * v)[0]) / (2 * h)
                 assert abs(fd - exact) <= tol * max(abs(exact), 1e-3 * float(jnp.linalg.norm(grad))), (
                     f"K={K}, h={h}: central difference {fd:.8g}, autodiff {exact:.8g}")
+
+
+def _lit(N, L, sign_width=None, ks=0.5, spec=8.0):
+    """Colour (..., 3) of unit normals N (..., 3) under one white light L, Kd 0.6, Ks ks."""
+    one = jnp.ones(3)
+    return lighting(N, 0.1 * one, 0.6 * one, ks * one, spec, jnp.asarray(L)[None], jnp.ones((1, 3)), one,
+                    sign_width)  # fmt: skip
+
+
+@pytest.mark.parametrize("sweep", ["N.E", "N.L"])
+def test_smoothed_sign_rule_is_continuous_where_a_light_switches(sweep):
+    """Soft shading (``sign_width``) across N.E = 0 (the light stays on the front, the normal
+    turns away from the eye) and across N.L = 0 (the light sets; the highlight R.E is not 0
+    there): the hard rule jumps, the smoothed one changes by O(step)."""
+    with jax.enable_x64(True):
+        theta = jnp.linspace(-0.3, 0.3, 6001)  # steps of 1e-4
+        zero = jnp.zeros_like(theta)
+        if sweep == "N.E":  # N.E = -N_z = -sin(theta); N.L = 0.6 cos(theta) - 0.8 sin(theta)
+            N = jnp.stack([jnp.cos(theta), zero, jnp.sin(theta)], -1)
+            colors = [_lit(N, (0.6, 0.0, -0.8), w) for w in (None, 0.05)]
+        else:  # N.E = 0.8; N.L = sin(theta); R.E = 0.6 cos(theta) + 0.8 sin(theta), 0.6 at N.L = 0
+            n = jnp.asarray([0.0, 0.6, -0.8])
+            N = jnp.broadcast_to(n, (theta.shape[0], 3))
+            L = jnp.cos(theta)[:, None] * jnp.asarray([0.0, 0.8, 0.6]) + jnp.sin(theta)[:, None] * n
+            colors = [jax.vmap(lambda n, l: _lit(n, l, w, spec=1.0))(N, L) for w in (None, 0.05)]
+        hard, soft = (np.abs(np.diff(np.asarray(c), axis=0)).max() for c in colors)
+        assert hard > 0.1  # the rule's jump (what this test would see without the smoothing)
+        # Lipschitz: d colour / d theta <= (Kd + Ks) * 1.5 / w + Kd + Ks * spec, about 30.
+        assert soft <= 40 * 1e-4, soft
+
+
+def test_smoothed_sign_rule_is_the_rule_away_from_its_boundaries():
+    """Where |N.L| and |N.E| are at least the width for every light, the smoothed rule is the
+    rule bit for bit; at N.L = 0 or N.E = 0 exactly it gives 0 and finite gradients."""
+    rng = np.random.default_rng(3)
+    N = rng.normal(size=(4000, 3))
+    N = jnp.asarray(N / np.linalg.norm(N, axis=-1, keepdims=True), jnp.float32)
+    L = (0.0, 0.6, -0.8)
+    w = 0.05
+    NL, NE = np.asarray(N @ jnp.asarray(L, jnp.float32)), -np.asarray(N[:, 2])
+    away = (np.abs(NL) >= w) & (np.abs(NE) >= w)
+    assert 0.7 < away.mean() < 0.95  # both kinds of points are there
+    rule, smoothed = np.asarray(_lit(N, L)), np.asarray(_lit(N, L, w))
+    np.testing.assert_array_equal(smoothed[away], rule[away])
+    assert np.abs(smoothed[~away] - rule[~away]).max() > 0.01
+    on_boundaries = jnp.asarray([[1.0, 0.0, 0.0], [0.0, 0.8, 0.6]])  # N.E = 0; N.L = 0
+    ambient_only = np.asarray(_lit(on_boundaries, L, w))
+    np.testing.assert_allclose(ambient_only, 0.1, rtol=1e-6)
+    grad = jax.grad(lambda n, w: jnp.sum(_lit(n, L, w)), argnums=(0, 1))(on_boundaries, jnp.float32(w))
+    assert all(np.all(np.isfinite(np.asarray(g))) for g in grad)
+
+
+def test_soft_fragments_carry_gamma_as_the_sign_width():
+    scene = default_scene()
+    soft = diffgz.rasterize(scene, "soft", gamma=0.02)
+    assert soft.sign_width is not None and float(soft.sign_width) == pytest.approx(0.02)
+    assert diffgz.rasterize(scene).sign_width is None  # hard: the rule as it is
