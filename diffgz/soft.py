@@ -46,14 +46,14 @@ zero screen area draws nothing.
 Candidates: a pixel keeps the K of largest selection key D (2 + z') (coverage first, then
 nearness) and notes the best one after them, the runner-up. Each kept candidate's coverage
 is scaled by ``fade``, a smoothstep of its key's margin over the runner-up's (relative,
-FADE, for partial coverage; at most gamma, the depth order's own width, between layers that
-cover the pixel fully), so that a candidate has faded to 0 by the time its key falls to the
-runner-up's and they swap: the image is continuous where the K kept change. Pixels with K
-candidates or fewer are not faded. The price: where more than K candidates have keys that
-close, the last kept ones count for less, and with K = 1 the background shows through a
-pixel whose two best layers are that close (use K >= 2 where layers nearly coincide). The
-fade goes to a step as gamma goes to 0 (and partial coverage to a band of 2 sigma), so
-soft still converges to hard.
+FADE, for partial coverage; at most DEPTH_FADE gamma, the depth order's own span, between
+layers that cover the pixel fully), so that a candidate has faded to 0 by the time its key
+falls to the runner-up's and they swap: the image is continuous where the K kept change.
+Pixels with K candidates or fewer are not faded. The price: where more than K candidates
+have keys that close, the last kept ones count for less, and with K = 1 the background
+shows through a pixel whose two best layers are that close (use K >= 2 where layers nearly
+coincide). The fade goes to a step as gamma goes to 0 (and partial coverage to a band of
+2 sigma), so soft still converges to hard.
 
 Discontinuities left, all of them hard geometry: a triangle with a vertex crossing behind
 the eye, or with exactly zero screen area, draws nothing. Besides: in float32 the selection
@@ -189,6 +189,7 @@ def coverage(d, sigma):
 
 KEY_RANGE = (0.0, 3.0)  # of selection_key
 FADE = 1 / 8  # relative key margin over the runner-up below which a partly covering candidate fades
+DEPTH_FADE = 8  # ... and in gammas, for full coverage: the depth order's span from 2% to 98%
 
 
 def selection_key(d, z_prime, sigma):
@@ -200,23 +201,24 @@ def selection_key(d, z_prime, sigma):
 def fade(key, runner_up_key, covered, gamma):
     """How much of each kept candidate's coverage counts (K, ...): a smoothstep of its key's
     margin over the best candidate not kept, key - runner_up_key, over a width of
-    FADE * key (a relative margin) where the candidate's coverage D (``covered``) is partial,
-    narrowing to min(FADE * key, gamma) as D reaches 1. A candidate about to leave the K kept
-    (its key down to the runner-up's) has faded to 0, and one entering starts from 0, so that
-    the image is continuous where the K change: any width that is positive and continuous
-    would do, and this one keeps the limit. Between layers that cover the pixel fully the
-    keys differ by their z' alone; a relative width would fade the nearest of them whenever
-    the pixel holds more than K layers within FADE * (2 + z') of its depth (the body and
-    the far wall of a teapot), so that what it hides showed through, whatever sigma and
-    gamma. A width of gamma in z' is that of the depth order itself (``aggregate``), and
-    goes to 0 with it: soft converges to hard.
+    FADE * key (a relative margin) where the candidate's coverage D (``covered``) is
+    partial, narrowing to min(FADE * key, DEPTH_FADE * gamma) as D reaches 1. A candidate
+    about to leave the K kept (its key down to the runner-up's) has faded to 0, and one
+    entering starts from 0, so that the image is continuous where the K change: any width
+    that is positive and continuous would do, and this one keeps the limit. Between layers
+    that cover the pixel fully the keys differ by their z' alone; a relative width would
+    fade the nearest of them whenever the pixel holds more than K layers within
+    FADE * (2 + z') of its depth (the body and the far wall of a teapot), so that what it
+    hides showed through, whatever sigma and gamma. DEPTH_FADE gamma in z' is the span over
+    which the depth order itself (``aggregate``) goes from 2% to 98%, and goes to 0 with
+    it: soft converges to hard.
 
     The runner-up's key is 0 where there is none: every key is then above it by itself, so
     that a pixel with K candidates or fewer is not faded, and a runner-up whose coverage
     falls to 0 (leaving the candidates) makes no jump. Where a key is 0 the candidate's
     coverage is 0 and the fade does not matter (1)."""
     relative = FADE * key
-    width = relative * (1 - covered) + jnp.minimum(relative, gamma) * covered
+    width = relative * (1 - covered) + jnp.minimum(relative, DEPTH_FADE * gamma) * covered
     positive = width > 0  # where key > 0 (and gamma > 0)
     margin = (key - runner_up_key) / jnp.where(positive, width, 1)
     t = jnp.where(positive, jnp.clip(margin, 0, 1), jnp.where(key > 0, key > runner_up_key, 1))

@@ -30,13 +30,23 @@ SCRIPT = textwrap.dedent(
         out = batch(sharded_kds)
         assert len(out.sharding.device_set) == 2, out.sharding
         np.testing.assert_array_equal(np.asarray(out), plain)
-        # and a batch of cameras through rasterize + shade, sharded the same way
-        positions = jnp.array([[13.2, -8.7, -14.8], [12.0, -9.5, -15.5], [13.0, -8.0, -14.0], [14.0, -9.0, -15.0]])
-        render = jax.jit(jax.vmap(lambda p: diffgz.render(eqx.tree_at(lambda s: s.camera.position, scene, p), mode)))
-        ref = np.asarray(render(positions))
-        got = render(jax.device_put(positions, NamedSharding(mesh, P("batch"))))
-        assert len(got.sharding.device_set) == 2
-        np.testing.assert_allclose(np.asarray(got), ref, atol=1e-5)  # float32 rounding of the partitioned program
+    # A batch of cameras through rasterize + shade, sharded the same way. The partitioned
+    # program rounds differently; in float32 soft mode the weights amplify that by up to
+    # 1 / gamma, and a float32 key quantum may reorder two candidates the fade then weighs
+    # by up to 1.5 / soft.FADE quanta (soft.py); in float64 keys are exact.
+    for dtype, atol in (("float32", {"hard": 1e-5, "soft": 1e-4}), ("float64", {"hard": 1e-11, "soft": 1e-11})):
+        with jax.enable_x64(dtype == "float64"):
+            scene = default_scene(32, 32, dtype=jnp.dtype(dtype))
+            positions = jnp.array([[13.2, -8.7, -14.8], [12.0, -9.5, -15.5], [13.0, -8.0, -14.0], [14.0, -9.0, -15.0]],
+                                  dtype)
+            mesh = Mesh(np.array(jax.devices()), ("batch",))
+            for mode in ["hard", "soft"]:
+                render = jax.jit(jax.vmap(lambda p: diffgz.render(eqx.tree_at(lambda s: s.camera.position, scene, p),
+                                                                  mode)))
+                ref = np.asarray(render(positions))
+                got = render(jax.device_put(positions, NamedSharding(mesh, P("batch"))))
+                assert len(got.sharding.device_set) == 2 and got.dtype == jnp.dtype(dtype)
+                np.testing.assert_allclose(np.asarray(got), ref, atol=atol[mode], err_msg=f"{dtype} {mode}")
     print("sharded ok")
     """
 )
