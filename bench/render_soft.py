@@ -2,6 +2,7 @@
 
     python bench/render_soft.py            # 256 and 512, float32
     python bench/render_soft.py --quick    # 256 only, fewer repeats
+    python bench/render_soft.py --k-only   # only the table over K (compile and warm)
 
 Every row is measured in this one run (median of the warm calls, compile excluded; the cost
 table's rows interleaved, one call of each per round), on the teapot (pot4.cam.p, Phong)
@@ -112,10 +113,34 @@ def error_table(repeats):
     return rows
 
 
+def k_table(repeats):
+    """First-call (compiling; the bench scripts leave the persistent cache off) and warm
+    times of soft render() and of its material gradient over K at 256x256: up to
+    soft.UNROLLED_UP_TO the pairwise depth test is written out, above it is a loop."""
+    scene, _ = teapot_scene("normals", 256)
+    rows = []
+    for k in (4, 16, 64):
+
+        def fwd(s, kk=k):
+            return diffgz.render(s, "soft", sigma=SIGMA, gamma=GAMMA, K=kk)
+
+        def grad(s, kk=k):
+            return eqx.filter_grad(lambda p: jnp.sum(fwd(with_shading(s, p)) ** 2))(shading_leaves(s))
+
+        (cf, wf), (cg, wg) = timed_side_by_side([(eqx.filter_jit(fwd), (scene,)), (eqx.filter_jit(grad), (scene,))],
+                                                repeats)  # fmt: skip
+        truncated = int(diffgz.rasterize(scene, "soft", sigma=SIGMA, gamma=GAMMA, K=k).truncated)
+        rows.append((k, cf, wf * 1e3, cg, wg * 1e3, peak_mb(grad, scene), truncated))
+    return rows
+
+
 def main():
+    k_only = "--k-only" in sys.argv
+    if k_only:
+        sys.argv.remove("--k-only")
     repeats, quick = parse_repeats(__doc__, "256 only, 5 repeats")
     print(f"diffgz soft render, float32, {machine()}; soft: sigma {SIGMA} px, gamma {GAMMA}, K {K}")
-    for size in (256,) if quick else (256, 512):
+    for size in () if k_only else (256,) if quick else (256, 512):
         name, results = cost_table(size, repeats)
         hard_ms = results[0][2]
         print(f"\n{name} at {size}x{size}")
@@ -123,6 +148,13 @@ def main():
         print(header + "\n" + "-" * len(header))
         for label, c, w, mb in results:
             print(f"{label:<40} {c:>9.2f} {w:>9.2f} {w / hard_ms:>7.2f} {mb:>8.1f}")
+    print(f"\nK at 256x256 (sigma {SIGMA}, gamma {GAMMA}): first call (compiling) and warm, render and its material gradient")
+    header = f"{'K':>3} {'fwd first s':>11} {'fwd ms':>8} {'grad first s':>12} {'grad ms':>8} {'grad peak MB':>12} {'px over K':>10}"
+    print(header + "\n" + "-" * len(header))
+    for k, cf, wf, cg, wg, mb, trunc in k_table(repeats):
+        print(f"{k:>3} {cf:>11.2f} {wf:>8.2f} {cg:>12.2f} {wg:>8.2f} {mb:>12.1f} {trunc:>10}")
+    if k_only:
+        return
     print("\nsoft versus hard at 256x256 (gamma 1e-4): image error against run time")
     header = f"{'sigma px':>8} {'K':>3} {'render ms':>10} {'mean |err|':>11} {'% px > 1/255':>13} {'px over K':>10}"
     print(header + "\n" + "-" * len(header))

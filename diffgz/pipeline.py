@@ -149,7 +149,8 @@ def shade(fragments: Fragments, scene: Scene) -> jax.Array:
     ``mesh.colors`` where there is one (HW3 behaviour). Gouraud ("color"): shade the
     vertices, interpolate the colours. Phong ("normals"): interpolate the normals,
     re-normalise, shade every fragment. Soft fragments smooth the lighting's sign rule over
-    their ``sign_width`` (gamma), so that the soft image is continuous in the normals.
+    their ``sign_width`` (soft.SIGN_WIDTH gamma), so that the soft image is continuous in
+    the normals.
 
     Shading costs what is on screen: dense Gouraud and Phong fragments are shaded as the
     rows of the pixels drawn (soft: the slots occupied), listed at one of a few static

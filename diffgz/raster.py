@@ -46,8 +46,9 @@ class Fragments(eqx.Module):
                  in hard mode).
     n_triangles: static, the scene's triangle count T.
     sign_width:  () the width over which shading smooths the lighting's sign rule
-                 (``lighting.lighting``): gamma in soft mode, so that the soft image is
-                 continuous in the normals too; None in hard mode (the rule as it is).
+                 (``lighting.lighting``): soft.SIGN_WIDTH gamma in soft mode, so that the
+                 soft image is continuous in the normals too; None in hard mode (the rule
+                 as it is).
 
     ``rasterize`` always returns this dense layout, under jit or not. ``compact`` lists the
     same fragments as rows for the pixels that have any (``pixel`` and ``image_shape`` set;
@@ -358,26 +359,27 @@ def select_top(fragments_of, n_chunks, n_pix: int, T: int, K: int, key_range=Non
     def over_chunks(body, init):
         return jax.lax.fori_loop(1, n_chunks, lambda i, c: body(chunk(i), c), body(first, init))
 
-    chosen = []
+    rounds = K + 1 if spare else K
     if packed:
-        prev = None
-        for _ in range(K + 1 if spare else K):  # K is static and small
 
-            def best_below(frags, best, prev=prev):
+        def packed_round(prev):
+            def best_below(frags, best):
                 pix, p = frags
                 if prev is not None:  # unique (pixel, triangle): exactly the winners drop
                     p = jnp.where(p < prev.at[pix].get(mode="fill", fill_value=-1), p, -1)
                 return best.at[pix].max(p, mode="drop")
 
-            prev = over_chunks(best_below, jnp.full((n_pix,), -1, jnp.int32))
-            chosen.append(jnp.where(prev >= 0, low_mask - (prev & low_mask), T))
-    else:
-        prev_key = prev_tri = None
-        for _ in range(K + 1 if spare else K):
+            best = over_chunks(best_below, jnp.full((n_pix,), -1, jnp.int32))
+            return best, jnp.where(best >= 0, low_mask - (best & low_mask), T)
 
-            def below(frags, prev_key=prev_key, prev_tri=prev_tri):
+        first_round, later_round = packed_round(None), packed_round
+    else:
+
+        def exact_round(prev):
+            def below(frags):
                 pix, key, tri = frags
-                if prev_key is not None:  # (key, -tri) lexicographically below the last winner
+                if prev is not None:  # (key, -tri) lexicographically below the last winner
+                    prev_key, prev_tri = prev
                     pk = prev_key.at[pix].get(mode="fill", fill_value=-jnp.inf)
                     pt = prev_tri.at[pix].get(mode="fill", fill_value=T)
                     pix = jnp.where((key < pk) | ((key == pk) & (tri > pt)), pix, n_pix)
@@ -393,9 +395,16 @@ def select_top(fragments_of, n_chunks, n_pix: int, T: int, K: int, key_range=Non
                 return best.at[jnp.where(at, pix, n_pix)].min(tri, mode="drop")
 
             key_max = over_chunks(best_key, jnp.full((n_pix,), -jnp.inf, first[1].dtype))
-            prev_key, prev_tri = key_max, over_chunks(best_tri, jnp.full((n_pix,), T, jnp.int32))
-            chosen.append(prev_tri)
-    ids = jnp.stack(chosen[:K], axis=-1)
+            tri = over_chunks(best_tri, jnp.full((n_pix,), T, jnp.int32))
+            return (key_max, tri), tri
+
+        first_round, later_round = exact_round(None), exact_round
+    # The first round in straight-line code (it filters nothing), the others in a scan:
+    # compile time does not grow with K.
+    carry, ids = first_round
+    _, later = jax.lax.scan(lambda c, _: later_round(c), carry, length=rounds - 1)
+    chosen = jnp.concatenate([ids[None], later])  # (rounds, n_pix)
+    ids = jnp.moveaxis(chosen[:K], 0, -1)
     return (ids, chosen[K]) if spare else ids
 
 
@@ -615,7 +624,7 @@ def soft_fragments(screen, selection: SoftSelection, sigma, gamma) -> Fragments:
         background=background,
         truncated=selection.truncated,
         n_triangles=T,
-        sign_width=jnp.asarray(gamma, dtype),
+        sign_width=jnp.asarray(soft.SIGN_WIDTH * gamma, dtype),
     )
 
 

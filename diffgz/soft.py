@@ -59,9 +59,10 @@ Discontinuities left, all of them hard geometry: a triangle with a vertex crossi
 the eye, or with exactly zero screen area, draws nothing. Besides: in float32 the selection
 keys are quantised (``raster.select_top``), so two candidates whose keys differ by less
 than a quantum (3 / 2^16 or finer) may be kept in the wrong order, a jump of at most about
-a quantum / FADE in their coverage (float64 keys are exact). Soft fragments carry gamma
-as their ``sign_width``: shading smooths the lighting's sign rule over |N.L|, |N.E| < gamma
-(``lighting.sign_gate``), where the hard rule switches a light off with a jump. Coverage has
+a quantum / FADE in their coverage (float64 keys are exact). Soft fragments carry
+SIGN_WIDTH gamma as their ``sign_width``: shading smooths the lighting's sign rule over
+|N.L|, |N.E| below it (``lighting.sign_gate``), where the hard rule switches a light off
+with a jump. Coverage has
 compact support, so there is no jump at its reach, and binning never cuts off a triangle
 whose coverage of a pixel is above 0. Steep but continuous: Phong normals interpolated
 between nearly opposite vertex normals (the course's teapot has such triangles) are
@@ -190,6 +191,11 @@ def coverage(d, sigma):
 KEY_RANGE = (0.0, 3.0)  # of selection_key
 FADE = 1 / 8  # relative key margin over the runner-up below which a partly covering candidate fades
 DEPTH_FADE = 8  # ... and in gammas, for full coverage: the depth order's span from 2% to 98%
+# Shading soft fragments smooths the lighting's sign rule over |N.L|, |N.E| below this many
+# gammas (0.1 at the default gamma 0.01, about 6 degrees from grazing). At 1 gamma the
+# gate's narrow bands dominated LM's Jacobian: the 48x48 field-of-view fit stopped 2.1
+# degrees off (test_soft_mode_fits_the_field_of_view); at 10 it converges.
+SIGN_WIDTH = 10
 
 
 def selection_key(d, z_prime, sigma):
@@ -225,6 +231,39 @@ def fade(key, runner_up_key, covered, gamma):
     return t * t * (3 - 2 * t)
 
 
+UNROLLED_UP_TO = 8  # K up to which the pairwise depth test is written out (above: a loop)
+
+
+def _occlusion_unrolled(D, z_prime, gamma):
+    """occlusion (K, ...) as K (K - 1) / 2 sigmoids written out, each pair once: compiles
+    in time K^2, and runs fastest (XLA fuses it into one loop over the pixels)."""
+    K = D.shape[0]
+    occlusion = [jnp.zeros_like(D[0]) for _ in range(K)]
+    for j in range(K):
+        for k in range(j + 1, K):
+            P_jk = jax.nn.sigmoid((z_prime[j] - z_prime[k]) / gamma)
+            occlusion[k] = occlusion[k] + D[j] * P_jk
+            occlusion[j] = occlusion[j] + D[k] * (1 - P_jk)
+    return jnp.stack(occlusion)
+
+
+def _occlusion_looped(D, z_prime, gamma):
+    """occlusion (K, ...) in a loop over k, each step the K terms of one candidate at once
+    (P_kj = 1 - P_jk as in the unrolled form, for j < k): compiles in constant time, and
+    the gradient recomputes each step (``jax.checkpoint``) so that memory stays K x the
+    pixels, not K^2. Twice the sigmoids of the unrolled form."""
+    K = D.shape[0]
+    j = jnp.arange(K).reshape((K,) + (1,) * (D.ndim - 1))
+
+    @jax.checkpoint
+    def one(k):
+        a = (z_prime - z_prime[k]) / gamma  # (z'_j - z'_k) / gamma for every j
+        P = jnp.where(j < k, jax.nn.sigmoid(a), 1 - jax.nn.sigmoid(-a))
+        return jnp.sum(jnp.where(j == k, 0, D * P), axis=0)
+
+    return jax.lax.map(one, jnp.arange(K))
+
+
 def aggregate(d, z_prime, valid, sigma, gamma, faded=None):
     """Fragment weights (K, ...) and background weight (...) from K candidates, each of
     d, z_prime and valid (K, ...): the candidates on the leading axis, so that each is a
@@ -233,31 +272,35 @@ def aggregate(d, z_prime, valid, sigma, gamma, faded=None):
     See the module docstring for the formulas; invalid slots weigh exactly 0.
     """
     K = d.shape[0]
-    D = [jnp.where(valid[k], coverage(d[k], sigma), 0) for k in range(K)]
+    D = jnp.where(valid, coverage(d, sigma), 0)
     if faded is not None:
-        D = [D_k * faded[k] for k, D_k in enumerate(D)]
+        D = D * faded
     # occlusion_k = sum_{j != k} D_j P_jk, with P_jk = sigmoid((z'_j - z'_k) / gamma) the
-    # soft "j is nearer than k" (a two-way softmax of z' / gamma) and P_kj = 1 - P_jk:
-    # K (K - 1) / 2 sigmoids, written out (K is static and small). z_prime should be
-    # materialised (``safe.materialized``): computed inside this fusion, XLA's CPU code may
-    # contract z'_j and z'_k into multiply-adds differently, so that z'_j - z'_k is a few
-    # ulp instead of 0 for coincident layers, which then no longer hide each other exactly.
-    occlusion = [jnp.zeros_like(D[0]) for _ in range(K)]
-    for j in range(K):
-        for k in range(j + 1, K):
-            P_jk = jax.nn.sigmoid((z_prime[j] - z_prime[k]) / gamma)
-            occlusion[k] = occlusion[k] + D[j] * P_jk
-            occlusion[j] = occlusion[j] + D[k] * (1 - P_jk)
-    transmittance = [1 - jnp.minimum(o, 1) for o in occlusion]
+    # soft "j is nearer than k" (a two-way softmax of z' / gamma) and P_kj = 1 - P_jk.
+    # z_prime should be materialised (``safe.materialized``): computed inside this fusion,
+    # XLA's CPU code may contract z'_j and z'_k into multiply-adds differently, so that
+    # z'_j - z'_k is a few ulp instead of 0 for coincident layers, which then no longer hide
+    # each other exactly.
+    occlusion = (_occlusion_unrolled if K <= UNROLLED_UP_TO else _occlusion_looped)(D, z_prime, gamma)
+    transmittance = 1 - jnp.minimum(occlusion, 1)
     # The floor only where the candidates' mean transmittance is below FLOOR_BELOW (three
     # or more layers coincide): elsewhere a fully hidden fragment weighs exactly 0, so that
     # compact fragments (``raster.compact``) leave it out.
-    sum_D = sum(D)
-    visible = sum(D_k * T_k for D_k, T_k in zip(D, transmittance))
+    sum_D = _sum_over_candidates(D)
+    visible = _sum_over_candidates(D * transmittance)
     mean_T = visible / jnp.where(sum_D > 0, sum_D, 1)
     floor = TRANSMITTANCE_FLOOR * jnp.maximum(0, 1 - mean_T / FLOOR_BELOW)
-    omega = [D_k * (T_k + floor) for D_k, T_k in zip(D, transmittance)]
-    total = sum(omega)
+    omega = D * (transmittance + floor)
+    total = _sum_over_candidates(omega)
     alpha = jnp.minimum(sum_D, 1)
     scale = alpha / jnp.where(total > 0, total, 1)
-    return jnp.stack([o * scale for o in omega]), 1 - alpha
+    return omega * scale, 1 - alpha
+
+
+def _sum_over_candidates(a):
+    """sum_k a[k] over the leading axis, added in order up to UNROLLED_UP_TO terms (as the
+    pairwise terms are), a reduction beyond: a long chain of adds fused into one XLA loop
+    compiles in time far above linear in K."""
+    if a.shape[0] <= UNROLLED_UP_TO:
+        return sum((a[k] for k in range(1, a.shape[0])), a[0])
+    return jnp.sum(a, axis=0)

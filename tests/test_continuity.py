@@ -22,6 +22,7 @@ from diffgz import raster
 from diffgz.compose import compose
 from diffgz.lighting import lighting
 from diffgz.presets import default_scene
+from diffgz.soft import SIGN_WIDTH
 
 W = H = 20
 LAYERS = 7
@@ -154,8 +155,8 @@ def test_smoothed_sign_rule_is_the_rule_away_from_its_boundaries():
     assert all(np.all(np.isfinite(np.asarray(g))) for g in grad)
 
 
-def test_soft_fragments_carry_gamma_as_the_sign_width():
+def test_soft_fragments_carry_the_sign_width_in_gammas():
     scene = default_scene()
     soft = diffgz.rasterize(scene, "soft", gamma=0.02)
-    assert soft.sign_width is not None and float(soft.sign_width) == pytest.approx(0.02)
+    assert soft.sign_width is not None and float(soft.sign_width) == pytest.approx(0.02 * SIGN_WIDTH)
     assert diffgz.rasterize(scene).sign_width is None  # hard: the rule as it is

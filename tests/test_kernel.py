@@ -45,7 +45,7 @@ def hard_winners(screen, in_front, width, height, tile=4):
 
 def soft_chosen(screen, in_front, width, height, sigma, K):
     selection = raster.select_soft(screen, in_front, width, height, sigma=sigma, K=K)
-    return selection.chosen, selection.truncated
+    return selection.chosen, selection.truncated, selection.runner_up
 
 
 def random_screen(seed, T, W, H, dtype=np.float32):
@@ -98,13 +98,16 @@ def test_course_scenes_same_winners_and_candidates():
         assert int(want[1]) > 0 or path.name.startswith("tri.")  # the teapot has more than 4
 
 
-@pytest.mark.parametrize("K", [1, 3])
+@pytest.mark.parametrize("K", [1, 3, 12])
 def test_soft_candidates_match_pure_jax(K):
+    """The K kept and the runner-up; K = 12 runs the pure-JAX rounds in their loop."""
     scene = default_scene(40, 40)
     screen, in_front = screen_space(scene)
     got, want = both_paths(soft_chosen, screen, in_front, 40, 40, 0.7, K, static=(2, 3, 5))
     np.testing.assert_array_equal(got[0], want[0])
-    assert int(got[1]) == int(want[1]) > 0
+    np.testing.assert_array_equal(got[2], want[2])
+    assert int(got[1]) == int(want[1]) == int(jnp.sum(want[2] < screen.shape[0]))
+    assert int(want[1]) > 0 or K == 12
 
 
 def test_soft_candidates_with_exact_keys_match_pure_jax():

@@ -1,0 +1,56 @@
+"""K, the candidates a soft pixel keeps, is a size: up to soft.UNROLLED_UP_TO the pairwise
+depth test is written out, above it a loop (compile time constant in K, issue 11). Both
+forms must give the same weights, and a large K the untruncated image."""
+
+from __future__ import annotations
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+import diffgz
+from diffgz import soft
+from diffgz.presets import default_scene
+
+
+def test_looped_occlusion_matches_unrolled():
+    """K = 8 both ways, float64, with coincident layers (z' ties) and empty slots (D = 0)."""
+    with jax.enable_x64(True):
+        rng = np.random.default_rng(0)
+        K = soft.UNROLLED_UP_TO
+        D = rng.uniform(0, 1, (K, 5, 7))
+        D[2, :2] = 0
+        z = rng.uniform(0, 1, (K, 5, 7))
+        z[5] = z[4]
+        D, z, gamma = jnp.asarray(D), jnp.asarray(z), jnp.asarray(0.05)
+        unrolled, looped = soft._occlusion_unrolled(D, z, gamma), soft._occlusion_looped(D, z, gamma)
+        assert unrolled.shape == looped.shape == (K, 5, 7)
+        np.testing.assert_allclose(looped, unrolled, rtol=1e-14, atol=1e-15)
+        for occlusion in (soft._occlusion_unrolled, soft._occlusion_looped):
+            assert float(jnp.max(jnp.abs(occlusion(D, z, gamma)[4] - occlusion(D, z, gamma)[5]) - jnp.abs(D[4] - D[5]))) <= 1e-12
+
+        def weigh(occlusion):
+            return jax.grad(lambda D, z: jnp.sum(jnp.sin(occlusion(D, z, gamma))), argnums=(0, 1))(D, z)
+
+        for a, b in zip(weigh(soft._occlusion_looped), weigh(soft._occlusion_unrolled)):
+            np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-13)
+
+
+def test_large_K_gives_the_untruncated_image_and_gradient():
+    """Where no pixel has more than 16 candidates, K = 16 (looped) and K = 40 give the same
+    image and material gradient, and K = 8 (unrolled) truncates."""
+    scene = default_scene(48, 48)
+
+    def loss(kd, K):
+        s = eqx.tree_at(lambda q: q.material.kd, scene, kd)
+        return jnp.sum(diffgz.render(s, "soft", sigma=0.25, K=K) ** 2)
+
+    counts = {K: int(diffgz.rasterize(scene, "soft", sigma=0.25, K=K).truncated) for K in (8, 16, 40)}
+    assert counts[8] > 0 and counts[16] == counts[40] == 0, counts
+    kd = scene.material.kd
+    (v16, g16), (v40, g40) = (jax.jit(jax.value_and_grad(loss), static_argnums=1)(kd, K) for K in (16, 40))
+    np.testing.assert_allclose(v40, v16, rtol=1e-6)
+    np.testing.assert_allclose(g40, g16, rtol=1e-5)
+    image = diffgz.render(scene, "soft", sigma=0.25, K=40)
+    assert image.shape == (48, 48, 3) and bool(jnp.all(jnp.isfinite(image)))
