@@ -8,10 +8,12 @@ colour and an empty one exactly the background's.
 
 from __future__ import annotations
 
+import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Float
 
 from .raster import Fragments
+from .soft import UNROLLED_UP_TO
 
 
 def compose(
@@ -30,12 +32,19 @@ def compose(
         delta = jnp.stack([w * (colors[..., c] - background[c]) for c in range(3)], axis=-1)
         image = jnp.broadcast_to(background, (H * W, 3)).astype(delta.dtype)
         return image.at[fragments.pixel].add(delta[:, 0, :], mode="drop").reshape(H, W, 3)
-    # The K terms added in order, written out: a reduction's rounding would depend on how
-    # XLA fuses it (under grad, differently), and the image must not.
+    # The K terms added in order: a reduction's rounding would depend on how XLA fuses it
+    # (under grad, differently), and the image must not. Written out up to UNROLLED_UP_TO
+    # terms; beyond, a loop, whose gradient holds one (H, W, K) accumulator (written out,
+    # each slice's gradient is padded to the full (H, W, K, 3): K^2 memory).
     w = fragments.weight
+    K = w.shape[-1]
     pixels = fragments.background[..., None] * background
-    for k in range(w.shape[-1]):
-        pixels = pixels + w[..., k, None] * colors[..., k, :]
+    if K <= UNROLLED_UP_TO:
+        for k in range(K):
+            pixels = pixels + w[..., k, None] * colors[..., k, :]
+    else:
+        w_first, colors_first = jnp.moveaxis(w, -1, 0), jnp.moveaxis(colors, -2, 0)  # (K, ...)
+        pixels = jax.lax.fori_loop(0, K, lambda k, p: p + w_first[k][..., None] * colors_first[k], pixels)
     if fragments.pixel is None:
         return pixels
     image = jnp.broadcast_to(background, (H * W, 3)).astype(pixels.dtype)

@@ -54,3 +54,32 @@ def test_large_K_gives_the_untruncated_image_and_gradient():
     np.testing.assert_allclose(g40, g16, rtol=1e-5)
     image = diffgz.render(scene, "soft", sigma=0.25, K=40)
     assert image.shape == (48, 48, 3) and bool(jnp.all(jnp.isfinite(image)))
+
+
+def test_compose_over_many_candidates_adds_in_order():
+    """Above UNROLLED_UP_TO, compose adds the K terms in a loop: the same image as the terms
+    added in order in float64, and the gradients of a weighted sum are the colours and the
+    weights."""
+    from diffgz.compose import compose
+    from diffgz.raster import Fragments
+
+    rng = np.random.default_rng(1)
+    H, W, K = 3, 4, soft.UNROLLED_UP_TO + 4
+    weight = jnp.asarray(rng.uniform(0, 1 / K, (H, W, K)), jnp.float32)
+    colors = jnp.asarray(rng.uniform(0, 1, (H, W, K, 3)), jnp.float32)
+    bg_weight = 1 - jnp.sum(weight, -1)
+    background = jnp.asarray([0.2, 0.3, 0.4], jnp.float32)
+
+    def image(weight, colors):
+        fragments = Fragments(tri=jnp.zeros((H, W, K), jnp.int32), weight=weight, bary=jnp.zeros((H, W, K, 3)),
+                              depth=jnp.zeros((H, W, K)), background=bg_weight, truncated=jnp.zeros((), jnp.int32),
+                              n_triangles=1)  # fmt: skip
+        return compose(colors, fragments, background)
+
+    expected = np.asarray(bg_weight, np.float64)[..., None] * np.asarray(background, np.float64)
+    expected = expected + np.einsum("hwk,hwkc->hwc", np.asarray(weight, np.float64), np.asarray(colors, np.float64))
+    np.testing.assert_allclose(image(weight, colors), expected, rtol=1e-6)
+    probe = jnp.asarray(rng.normal(size=(H, W, 3)), jnp.float32)
+    dw, dc = jax.grad(lambda w, c: jnp.sum(probe * image(w, c)), argnums=(0, 1))(weight, colors)
+    np.testing.assert_allclose(dw, jnp.einsum("hwkc,hwc->hwk", colors, probe), rtol=1e-5)
+    np.testing.assert_allclose(dc, weight[..., None] * probe[:, :, None, :], rtol=1e-6)
