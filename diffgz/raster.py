@@ -603,14 +603,15 @@ def soft_fragments(screen, selection: SoftSelection, sigma, gamma) -> Fragments:
     # Only where some pixel had more than K candidates (elsewhere no candidate fades).
     key_next = jax.lax.cond(selection.truncated > 0, runner_up_key, lambda r: jnp.zeros(r.shape, dtype),
                             selection.runner_up)  # fmt: skip
-    # The keys into memory: the fade amplifies their rounding (by up to 1.5 / FADE), which
-    # should not depend on how XLA fuses the rest of the program.
+    # The coverage and keys into memory: the fade amplifies the keys' rounding (by up to
+    # 1.5 / FADE, or 1.5 / (DEPTH_FADE gamma) between full layers), which should not depend
+    # on how XLA fuses the rest of the program.
     covered = jnp.where(valid, soft.coverage(d, sigma), 0)
-    keys = materialized((covered * (2 + z_prime), key_next))  # soft.selection_key
+    covered, *keys = materialized((covered, soft.key_of_coverage(covered, z_prime), key_next))
     faded = soft.fade(*keys, covered, gamma)
     # The weights into memory too: fused into shading, their rounding (amplified by 1 / gamma)
     # would depend on what the caller does with the image.
-    weight, background = materialized(soft.aggregate(d, z_prime, valid, sigma, gamma, faded))
+    weight, background = materialized(soft.aggregate(covered, z_prime, gamma, faded))
 
     def last(a):  # (K, ...) to (..., K)
         return jnp.moveaxis(a, 0, -1)

@@ -62,11 +62,10 @@ than a quantum (3 / 2^16 or finer) may be kept in the wrong order, a jump of at 
 a quantum / FADE in their coverage (float64 keys are exact). Soft fragments carry
 SIGN_WIDTH gamma as their ``sign_width``: shading smooths the lighting's sign rule over
 |N.L|, |N.E| below it (``lighting.sign_gate``), where the hard rule switches a light off
-with a jump. Coverage has
-compact support, so there is no jump at its reach, and binning never cuts off a triangle
-whose coverage of a pixel is above 0. Steep but continuous: Phong normals interpolated
-between nearly opposite vertex normals (the course's teapot has such triangles) are
-re-normalised from a short vector, and turn fast there.
+with a jump. Coverage has compact support, so there is no jump at its reach, and binning
+never cuts off a triangle whose coverage of a pixel is above 0. Steep but continuous:
+Phong normals interpolated between nearly opposite vertex normals (the course's teapot has
+such triangles) are re-normalised from a short vector, and turn fast there.
 
 Kinks (continuous, one-sided derivatives): d where the nearest edge changes (its gradient at d = 0
 exactly is 0), the clipped barycentrics where a clip starts, min(1, .) in T and alpha, and
@@ -201,7 +200,12 @@ SIGN_WIDTH = 10
 def selection_key(d, z_prime, sigma):
     """Which K candidates a pixel keeps: D (2 + z'), coverage first, then nearness (z' in
     [0, 1]); in KEY_RANGE, and 0 where the coverage is 0."""
-    return coverage(d, sigma) * (2 + z_prime)
+    return key_of_coverage(coverage(d, sigma), z_prime)
+
+
+def key_of_coverage(covered, z_prime):
+    """``selection_key`` from the coverage D itself: D (2 + z')."""
+    return covered * (2 + z_prime)
 
 
 def fade(key, runner_up_key, covered, gamma):
@@ -264,15 +268,16 @@ def _occlusion_looped(D, z_prime, gamma):
     return jax.lax.map(one, jnp.arange(K))
 
 
-def aggregate(d, z_prime, valid, sigma, gamma, faded=None):
+def aggregate(covered, z_prime, gamma, faded=None):
     """Fragment weights (K, ...) and background weight (...) from K candidates, each of
-    d, z_prime and valid (K, ...): the candidates on the leading axis, so that each is a
-    contiguous array. faded: ``fade`` (K, ...), which scales each candidate's coverage.
+    covered (their ``coverage``, 0 for invalid slots) and z_prime (K, ...): the candidates
+    on the leading axis, so that each is a contiguous array. faded: ``fade`` (K, ...),
+    which scales each candidate's coverage.
 
     See the module docstring for the formulas; invalid slots weigh exactly 0.
     """
-    K = d.shape[0]
-    D = jnp.where(valid, coverage(d, sigma), 0)
+    K = covered.shape[0]
+    D = covered
     if faded is not None:
         D = D * faded
     # occlusion_k = sum_{j != k} D_j P_jk, with P_jk = sigmoid((z'_j - z'_k) / gamma) the

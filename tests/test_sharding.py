@@ -39,7 +39,6 @@ SCRIPT = textwrap.dedent(
             scene = default_scene(32, 32, dtype=jnp.dtype(dtype))
             positions = jnp.array([[13.2, -8.7, -14.8], [12.0, -9.5, -15.5], [13.0, -8.0, -14.0], [14.0, -9.0, -15.0]],
                                   dtype)
-            mesh = Mesh(np.array(jax.devices()), ("batch",))
             for mode in ["hard", "soft"]:
                 render = jax.jit(jax.vmap(lambda p: diffgz.render(eqx.tree_at(lambda s: s.camera.position, scene, p),
                                                                   mode)))
