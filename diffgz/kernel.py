@@ -83,6 +83,9 @@ available = available and _VERSION is not None
 if available:
     # error_model="numpy": IEEE division (inf, nan) as in XLA, never a ZeroDivisionError.
     _jit = numba.njit(cache=True, nogil=True, error_model="numpy")
+    # Boxes at least this many columns wide past the first have each row narrowed by
+    # ``_row_span``; narrower ones are tested at every pixel of the box (the same winners).
+    NARROW_FROM = 8
 
     @_jit
     def _canonical_edge(xa, ya, xb, yb):
@@ -178,13 +181,15 @@ if available:
             zx = (A1 * dZ1 + A2 * dZ2) / safe_area
             zy = (B1 * dZ1 + B2 * dZ2) / safe_area
             x_lo, y_lo, x_hi, y_hi = box_lo[t, 0], box_lo[t, 1], box_hi[t, 0], box_hi[t, 1]
-            # Rows walked where the edges can pass, with a pixel to spare (``_row_span``).
-            size = _coordinate_size(x.T, y.T, t, width, height)
+            # Rows walked where the edges can pass, with a pixel to spare (``_row_span``);
+            # a box of a few columns is walked whole (the bound would cost more than it saves).
+            narrow = x_hi - x_lo >= NARROW_FROM
+            size = _coordinate_size(x.T, y.T, t, width, height) if narrow else 0.0
             edges = ((A0, B0, xu0, yu0, _slack(A0, B0, 1.0, size)),
                      (A1, B1, xu1, yu1, _slack(A1, B1, 1.0, size)),
                      (A2, B2, xu2, yu2, _slack(A2, B2, 1.0, size)))  # fmt: skip
             for py in range(y_lo, y_hi + 1):
-                first, last = _row_span(edges, py, x_lo, x_hi)
+                first, last = _row_span(edges, py, x_lo, x_hi) if narrow else (x_lo, x_hi)
                 fy = offsets[py]
                 r0, r1, r2 = Bc0 * (fy - yu0), Bc1 * (fy - yu1), Bc2 * (fy - yu2)
                 z_row = z0 + zy * (fy - y0)
@@ -354,19 +359,45 @@ if available:
         return out
 
     @_jit
+    def _hard_boxes(x, y, z, area2, in_front, width, height):
+        """raster.bin_triangles' box of pixel centres (box_lo, box_hi (T, 2) int32) and
+        whether each triangle is drawn at all (valid (T,) int32), from the screen-space
+        vertices: the same min, max, ceil, floor and clips, which round nothing."""
+        T = x.shape[0]
+        valid = np.zeros(T, np.int32)
+        box_lo = np.zeros((T, 2), np.int32)
+        box_hi = np.zeros((T, 2), np.int32)
+        for t in range(T):
+            finite = True
+            for k in range(3):
+                finite = finite and np.isfinite(x[t, k]) and np.isfinite(y[t, k]) and np.isfinite(z[t, k])
+            if not (in_front[t] and finite and area2[t] != 0):
+                continue
+            lo_x = max(np.ceil(min(x[t, 0], x[t, 1], x[t, 2])), 0.0)
+            hi_x = min(np.floor(max(x[t, 0], x[t, 1], x[t, 2])), width - 1.0)
+            lo_y = max(np.ceil(min(y[t, 0], y[t, 1], y[t, 2])), 0.0)
+            hi_y = min(np.floor(max(y[t, 0], y[t, 1], y[t, 2])), height - 1.0)
+            if lo_x <= hi_x and lo_y <= hi_y:
+                valid[t] = 1
+                box_lo[t, 0], box_lo[t, 1] = int(lo_x), int(lo_y)
+                box_hi[t, 0], box_hi[t, 1] = int(hi_x), int(hi_y)
+        return valid, box_lo, box_hi
+
+    @_jit
     def _zbuffer_call(frame, like):
         if _metadata(frame):
             return 0
-        x = _buffer(frame, _ARGS, 0, like)
-        T = x.size // 3
-        width, height = _buffer(frame, _ARGS, 7, _I32)
+        screen = _buffer(frame, _ARGS, 0, like)
+        T = screen.size // 9
+        screen = screen.reshape((T, 3, 3))
+        x, y, z = screen[:, :, 0], screen[:, :, 1], screen[:, :, 2]
+        area2 = _buffer(frame, _ARGS, 1, like)
+        width, height = _buffer(frame, _ARGS, 3, _I32)
         winner = _buffer(frame, _RETS, 0, _I32)
         winner[:] = T
-        _zbuffer(x.reshape((T, 3)), _buffer(frame, _ARGS, 1, like).reshape((T, 3)),
-                 _buffer(frame, _ARGS, 2, like).reshape((T, 3)), _buffer(frame, _ARGS, 3, like),
-                 _buffer(frame, _ARGS, 4, _I32), _buffer(frame, _ARGS, 5, _I32).reshape((T, 2)),
-                 _buffer(frame, _ARGS, 6, _I32).reshape((T, 2)),
-                 _arange(max(width, height), like), width, height, winner)  # fmt: skip
+        valid, box_lo, box_hi = _hard_boxes(x, y, z, area2, _buffer(frame, _ARGS, 2, _I32), width, height)
+        _zbuffer(x, y, z, area2, valid, box_lo, box_hi, _arange(max(width, height), like), width, height,
+                 winner)  # fmt: skip
         return 0
 
     @_jit
@@ -456,14 +487,14 @@ def _call(name, result, *args):
     return jax.ffi.ffi_call(name, result, vmap_method="sequential")(*args)
 
 
-def zbuffer(bins, width: int, height: int):
-    """The hard z-buffer's winners (H * W,) int32 (T where nothing is drawn) of binned
-    triangles (``raster.Bins``), as ``raster.rasterize_hard``'s pure-JAX path finds them."""
-    i32 = lambda a: a.astype(jnp.int32)  # noqa: E731
+def zbuffer(screen, area2, in_front, width: int, height: int):
+    """The hard z-buffer's winners (H * W,) int32 (T where nothing is drawn) of screen-space
+    triangles (T, 3, 3) with twice their signed areas (``raster.Bins.area2``), as
+    ``raster.rasterize_hard``'s pure-JAX path finds them. The kernel bins the triangles
+    itself (``_hard_boxes``): reading the screen once costs less than XLA's slices of it."""
     result = jax.ShapeDtypeStruct((width * height,), jnp.int32)
     sizes = np.array([width, height], np.int32)
-    return _call(_target("zbuffer", bins.x.dtype), result, bins.x, bins.y, bins.z, bins.area2,
-                 i32(bins.n_tiles), i32(bins.box_lo), i32(bins.box_hi), sizes)  # fmt: skip
+    return _call(_target("zbuffer", screen.dtype), result, screen, area2, in_front.astype(jnp.int32), sizes)
 
 
 def soft_candidates(bins, setup, near, far, sigma, reach, K: int, width: int, height: int):

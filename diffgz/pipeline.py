@@ -217,6 +217,8 @@ def _render(scene: Scene, mode, sigma, gamma, K, tile, chunk):
     return shade(_fragments(scene, mode, sigma, gamma, K, tile, chunk), scene)
 
 
+@jax.jit
 def display(image) -> jax.Array:
-    """The 12-bit display (H, W, 3) int32 of a float image (ctoi: clamp, truncate)."""
+    """The 12-bit display (H, W, 3) int32 of a float image (ctoi: clamp, truncate), as one
+    compiled program (eagerly, its four operations would each compile one)."""
     return ctoi(image)

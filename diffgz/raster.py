@@ -18,6 +18,7 @@ weights are then evaluated differentiably from the triangle ids, as nvdiffrast d
 
 from __future__ import annotations
 
+import functools
 from typing import NamedTuple
 
 import equinox as eqx
@@ -197,23 +198,26 @@ def bin_triangles(screen, in_front, width, height, tile=DEFAULT_TILE, grow=0.0) 
     coverage reaches outside). Raises (at run time) if the pairs would pass MAX_PAIRS."""
     x, y, z = screen[..., 0], screen[..., 1], screen[..., 2]
     area2 = (x[:, 1] - x[:, 0]) * (y[:, 2] - y[:, 0]) - (x[:, 2] - x[:, 0]) * (y[:, 1] - y[:, 0])
-    # Pixel centres that can be inside: ceil(min) .. floor(max), clipped to the image.
-    lo_x = jnp.maximum(jnp.ceil(jnp.min(x, axis=1) - grow), 0)
-    hi_x = jnp.minimum(jnp.floor(jnp.max(x, axis=1) + grow), width - 1)
-    lo_y = jnp.maximum(jnp.ceil(jnp.min(y, axis=1) - grow), 0)
-    hi_y = jnp.minimum(jnp.floor(jnp.max(y, axis=1) + grow), height - 1)
-    finite = jnp.all(jnp.isfinite(screen), axis=(1, 2))
+    # Pixel centres that can be inside: ceil(min) .. floor(max), clipped to the image. The
+    # three vertices written out: reductions over a trailing axis of 3 are slow on the CPU.
+    lowest = lambda a: jnp.minimum(jnp.minimum(a[:, 0], a[:, 1]), a[:, 2])  # noqa: E731
+    highest = lambda a: jnp.maximum(jnp.maximum(a[:, 0], a[:, 1]), a[:, 2])  # noqa: E731
+    lo_x = jnp.maximum(jnp.ceil(lowest(x) - grow), 0)
+    hi_x = jnp.minimum(jnp.floor(highest(x) + grow), width - 1)
+    lo_y = jnp.maximum(jnp.ceil(lowest(y) - grow), 0)
+    hi_y = jnp.minimum(jnp.floor(highest(y) + grow), height - 1)
+    finite = functools.reduce(jnp.logical_and, [jnp.isfinite(a[:, k]) for a in (x, y, z) for k in range(3)])
     # Zero-area triangles cover nothing: their edge functions vanish everywhere.
     valid = in_front & finite & (area2 != 0) & (lo_x <= hi_x) & (lo_y <= hi_y)
     # Clip before the integer cast so that huge coordinates cannot overflow it.
     lo = jnp.stack([jnp.clip(lo_x, 0, width - 1), jnp.clip(lo_y, 0, height - 1)], -1)
     hi = jnp.stack([jnp.clip(hi_x, 0, width - 1), jnp.clip(hi_y, 0, height - 1)], -1)
-    tile_lo = (lo // tile).astype(jnp.int32)
-    tile_span = (hi // tile).astype(jnp.int32) - tile_lo + 1
+    box_lo, box_hi = lo.astype(jnp.int32), hi.astype(jnp.int32)
+    tile_lo = box_lo // tile  # of non-negative integers: as exact as in floats, and cheaper
+    tile_span = box_hi // tile - tile_lo + 1
     n_tiles = jnp.where(valid, tile_span[:, 0] * tile_span[:, 1], 0)
     ends = jnp.cumsum(n_tiles)
     total = ends[-1] if ends.shape[0] else jnp.zeros((), jnp.int32)  # checked by _pair_chunks
-    box_lo, box_hi = lo.astype(jnp.int32), hi.astype(jnp.int32)
     return Bins(x, y, z, area2, valid, box_lo, box_hi, tile_lo, tile_span, n_tiles, ends, total)
 
 
@@ -478,7 +482,7 @@ def rasterize_hard(
         return select_top(fragments_of, _pair_chunks(s, chunk), n_pix, T, 1)[:, 0]
 
     def by_kernel(s):
-        return kernel.zbuffer(s, width, height)
+        return kernel.zbuffer(fixed, s.area2, in_front, width, height)
 
     winner = kernel.on_cpu(by_kernel, by_jax, s).reshape(height, width)
     covered = winner < T

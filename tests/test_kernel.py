@@ -74,6 +74,29 @@ def test_zbuffer_matches_pure_jax_on_random_triangles(seed, tile):
     assert 0 < int(jnp.sum(want < 60)) < 23 * 17  # some pixels drawn, some not
 
 
+def test_zbuffer_matches_pure_jax_on_extreme_triangles():
+    """The kernel bins triangles itself: non-finite, huge, behind-the-eye, off-screen and
+    sliver triangles are kept or dropped exactly as ``raster.bin_triangles`` does."""
+    screen, in_front = random_screen(3, 40, 23, 17)
+    screen, in_front = np.array(screen), np.array(in_front)
+    screen[0, 1, 0] = np.nan
+    screen[1, 2, 1] = np.inf
+    screen[2, 0, 2] = -np.inf
+    screen[3, :, :2] = [[-1e6, -1e6], [1e6, 0], [0, 1e6]]  # huge, covers the image
+    screen[4, :, :2] = [[-5, -5], [-1, -4], [-3, -1]]  # off-screen
+    screen[5, :, :2] = [[2.5, 2.5], [3.5, 2.5], [3.0, 2.9]]  # no pixel centre in its box
+    screen[6, :, :2] = [[0.5, 0.9], [22.5, 0.9], [0.5, 1.1]]  # a sliver over half a row
+    screen[7, :, :2] = [[-1e30, 3], [1e30, 3.5], [0, 1e30]]  # its edge functions overflow
+    in_front[8] = False
+    screen[3:8, :, 2] = 0.05  # in front of the others, the sliver nearer still
+    screen[6, :, 2] = 0.01
+    got, want = both_paths(hard_winners, jnp.asarray(screen), jnp.asarray(in_front), 23, 17, static=(2, 3))
+    np.testing.assert_array_equal(got, want)
+    drawn = set(np.unique(np.asarray(want)).tolist())
+    assert {3, 6} <= drawn  # the huge triangle and the sliver
+    assert not drawn & {0, 1, 2, 4, 5, 8}
+
+
 def test_zbuffer_matches_pure_jax_in_float64():
     with jax.enable_x64(True):
         screen, in_front = random_screen(2, 40, 19, 21, np.float64)
