@@ -7,7 +7,8 @@ default ``~/.cache/diffgz/jax``). ``DIFFGZ_CACHE=0`` (or the command lines' ``--
 turns it off. A cache directory the caller has already chosen for JAX is used as it is.
 The rasterizer's CPU kernels are FFI targets (``diffgz.kernel``), so the
 programs that call them are cached too; Numba keeps the kernels' machine code in a cache
-of its own. Nothing is evicted (JAX's size limit needs the filelock package): delete the
+of its own, and ``diffgz.programs`` keeps the command line's traced programs beside the
+compiled ones (``programs/``). Nothing is evicted (JAX's size limit needs the filelock package): delete the
 directory to reclaim it.
 """
 
@@ -60,6 +61,11 @@ def enable_compilation_cache(
     jax.config.update("jax_persistent_cache_min_compile_time_secs", MIN_COMPILE_S)
     _state["dir"] = where
     return where
+
+
+def active_dir() -> Path | None:
+    """The directory of the cache in use in this process, None where it is off."""
+    return _state["dir"]
 
 
 def cache_counts() -> dict[str, int]:

@@ -72,6 +72,7 @@ def _parser():
 
 
 def _render(args) -> int:
+    from . import programs
     from .pipeline import display, render  # after argument parsing: --help stays fast
     from .images import write_image
     from .presets import default_scene
@@ -84,7 +85,8 @@ def _render(args) -> int:
         scene, what = load_scene(args.scene), args.scene
     if args.interp is not None:
         scene = scene.replace(interp=args.interp)
-    out = write_image(args.output, display(render(scene)))
+    # One program, read back from disk where an earlier run stored it (diffgz.programs).
+    out = write_image(args.output, programs.run("render", lambda s: display(render(s)), scene))
     elapsed = time.perf_counter() - t0
     from .cache import cache_summary
 

@@ -475,12 +475,33 @@ def _register(key: str) -> str:
     new_capsule = _CAPSULE(("PyCapsule_New", ctypes.pythonapi))
     capsule = new_capsule(handler.address, b"xla._CUSTOM_CALL_TARGET", None)
     _LIVE.append(handler)  # the compiled code must outlive every program that calls it
-    name = f"diffgz_{key}"
+    _registered_keys.add(key)
+    name = PREFIX + key
     jax.ffi.register_ffi_target(name, capsule, platform="cpu")
     return name
 
 
 _LIVE = []
+PREFIX = "diffgz_"  # of every FFI target's name
+
+
+def target_names() -> list[str]:
+    """The names of every FFI target this module can register (none without the kernels)."""
+    return [PREFIX + key for key in _HANDLERS] if available else []
+
+
+def registered() -> list[str]:
+    """The names of the FFI targets registered so far in this process."""
+    return [PREFIX + key for key in sorted(_registered_keys)]
+
+
+def register(name: str) -> None:
+    """Register the FFI target ``name`` (one of ``target_names()``), as tracing would: for
+    a program read back from disk (``diffgz.programs``) that calls it."""
+    _register(name.removeprefix(PREFIX))
+
+
+_registered_keys = set()
 
 
 def _call(name, result, *args):

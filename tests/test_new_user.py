@@ -61,6 +61,40 @@ def test_a_second_process_reads_the_first_ones_programs(tmp_path):
     assert off["dir"] == "None" and off["hits"] == 0
 
 
+def test_programs_are_read_back_without_tracing(tmp_path, monkeypatch):
+    """diffgz.programs: the first run exports the program, a later one reads it back and
+    never traces the function; a damaged file is replaced; another size is another key."""
+    from diffgz import cache, programs
+    from diffgz.presets import sphere_scene
+
+    pytest.importorskip("flatbuffers")
+    monkeypatch.setitem(cache._state, "dir", tmp_path)
+    scene = sphere_scene(8, 16, width=24, height=20)
+    traced = []
+
+    def fn(s):
+        traced.append(s.width)
+        return diffgz.display(diffgz.render(s))
+
+    want = np.asarray(diffgz.display(diffgz.render(scene)))
+    first = np.asarray(programs.run("test", fn, scene))
+    stored = sorted(p.name for p in (tmp_path / "programs").iterdir())
+    assert traced == [24] and len(stored) == 2, stored  # the program and its FFI targets
+    np.testing.assert_array_equal(first, want)
+    np.testing.assert_array_equal(np.asarray(programs.run("test", fn, scene)), want)
+    assert traced == [24]  # read back: not traced again
+    program = next((tmp_path / "programs").glob("*.jaxexport"))
+    program.write_bytes(b"not a program")
+    np.testing.assert_array_equal(np.asarray(programs.run("test", fn, scene)), want)
+    assert traced == [24, 24] and program.stat().st_size > 100  # traced anew, written again
+    other = scene.replace(width=16)
+    assert programs.run("test", fn, other).shape == (20, 16, 3)
+    assert traced == [24, 24, 16] and len(list((tmp_path / "programs").iterdir())) == 4
+    monkeypatch.setitem(cache._state, "dir", None)  # the cache off: fn itself, every time
+    np.testing.assert_array_equal(np.asarray(programs.run("test", fn, scene)), want)
+    assert traced == [24, 24, 16, 24]
+
+
 QUAD = np.array([[0.0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0]])
 
 
