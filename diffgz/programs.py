@@ -9,8 +9,10 @@ the devices, x64, whether the CPU kernels run, the arguments' tree structure (a 
 static fields: size, interpolation, background) and their shapes and dtypes. A later
 process with the same key reads it back, registers the kernels it calls (``kernel``), and
 only compiles it, which the persistent cache answers. The image is the same: both runs call
-the one exported program. Anything that fails (no ``flatbuffers``, a program that cannot
-be exported, an unreadable file) falls back to ``fn(*args)``.
+the one exported program. Anything that fails falls back to ``fn(*args)``: no
+``flatbuffers``, an unreadable file, or a program that cannot be exported (one that holds
+a host callback, as the pure-JAX rasterizer's pair-count check does), which is noted under
+its key so that later runs do not try again.
 """
 
 from __future__ import annotations
@@ -40,6 +42,8 @@ def run(name: str, fn, *args):
     leaves, treedef = jax.tree_util.tree_flatten(args)
     path = where / "programs" / f"{name}-{_key(name, treedef, leaves)}"
     exported = _read(path, export, kernel)
+    if exported is _UNEXPORTABLE:
+        return fn(*args)
     if exported is None:
 
         def flat(*leaves):
@@ -48,7 +52,8 @@ def run(name: str, fn, *args):
         checks = [export.DisabledSafetyCheck.custom_call(n) for n in kernel.target_names()]
         try:
             exported = export.export(jax.jit(flat), disabled_checks=checks)(*leaves)
-        except Exception:  # noqa: BLE001 - not exportable (a host callback): run it plainly
+        except Exception:  # noqa: BLE001 - not exportable (a host callback): run it plainly,
+            _write_marker(path)  # and from now on without trying
             return fn(*args)
         _write(path, exported, kernel.registered())
     return _call(exported)(*leaves)
@@ -66,11 +71,17 @@ def _can_serialize() -> bool:
     return True
 
 
+_UNEXPORTABLE = object()
+
+
 def _read(path: Path, export, kernel):
     try:
-        targets = json.loads(path.with_suffix(".json").read_text())["ffi_targets"]
+        record = json.loads(path.with_suffix(".json").read_text())
+        if record.get("exportable") is False:
+            return _UNEXPORTABLE
+        targets = record["ffi_targets"]
         data = path.with_suffix(".jaxexport").read_bytes()
-    except (OSError, ValueError, KeyError):
+    except (OSError, ValueError, KeyError, AttributeError):
         return None
     try:
         for target in targets:
@@ -89,6 +100,14 @@ def _write(path: Path, exported, targets) -> None:
             tmp.write_bytes(data)
             os.replace(tmp, path.with_suffix(suffix))  # atomic: a reader sees all or nothing
     except OSError:  # a read-only cache: trace every time, as without it
+        pass
+
+
+def _write_marker(path: Path) -> None:
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.with_suffix(".json").write_text(json.dumps({"exportable": False}))
+    except OSError:
         pass
 
 

@@ -12,6 +12,7 @@ import sys
 import time
 from pathlib import Path
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -90,6 +91,14 @@ def test_programs_are_read_back_without_tracing(tmp_path, monkeypatch):
     other = scene.replace(width=16)
     assert programs.run("test", fn, other).shape == (20, 16, 3)
     assert traced == [24, 24, 16] and len(list((tmp_path / "programs").iterdir())) == 4
+    def unexportable(s):
+        traced.append("callback")
+        return jax.pure_callback(lambda a: a, jax.ShapeDtypeStruct((), jnp.float32), s.fov)
+
+    for _ in range(2):  # tried once, then noted as not exportable: fn itself, without a try
+        assert float(programs.run("callback", unexportable, scene.camera)) == float(scene.camera.fov)
+    assert traced[3:] == ["callback"] * 3
+    traced[3:] = []
     monkeypatch.setitem(cache._state, "dir", None)  # the cache off: fn itself, every time
     np.testing.assert_array_equal(np.asarray(programs.run("test", fn, scene)), want)
     assert traced == [24, 24, 16, 24]
