@@ -8,8 +8,8 @@ turns it off. A cache directory the caller has already chosen for JAX is used as
 The rasterizer's CPU kernels are FFI targets (``diffgz.kernel``), so the
 programs that call them are cached too; Numba keeps the kernels' machine code in a cache
 of its own, and ``diffgz.programs`` keeps the command line's traced programs beside the
-compiled ones (``programs/``). Nothing is evicted (JAX's size limit needs the filelock package): delete the
-directory to reclaim it.
+compiled ones (``programs/``). Nothing is evicted (JAX's size limit needs the filelock
+package): delete the directory to reclaim it.
 """
 
 from __future__ import annotations

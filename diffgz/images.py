@@ -6,6 +6,7 @@ The PPM is ``P6 W H 255``, one whitespace byte, then RGB bytes ``intensity >> 4`
 
 from __future__ import annotations
 
+import io
 import re
 from pathlib import Path
 
@@ -43,8 +44,6 @@ def png_bytes(rgb) -> bytes:
     """An 8-bit RGB (H, W, 3) uint8 array as PNG bytes, through pypng: it imports in
     milliseconds and writes faster than imageio's Pillow writer at every size we render
     (256 to 2048 pixels square), which matters to a command line that writes one image."""
-    import io
-
     import png
 
     h, w = rgb.shape[:2]

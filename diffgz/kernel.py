@@ -83,8 +83,8 @@ available = available and _VERSION is not None
 if available:
     # error_model="numpy": IEEE division (inf, nan) as in XLA, never a ZeroDivisionError.
     _jit = numba.njit(cache=True, nogil=True, error_model="numpy")
-    # Boxes at least this many columns wide past the first have each row narrowed by
-    # ``_row_span``; narrower ones are tested at every pixel of the box (the same winners).
+    # Boxes wider than this many columns have each row narrowed by ``_row_span``; in
+    # narrower ones every pixel of the box is tested (the same winners).
     NARROW_FROM = 8
 
     @_jit
@@ -154,19 +154,21 @@ if available:
         return 1e-4 * size
 
     @_jit
-    def _zbuffer(x, y, z, area2, n_tiles, box_lo, box_hi, offsets, width, height, winner):
+    def _zbuffer(x, y, z, area2, valid, box_lo, box_hi, offsets, width, height, winner):
         """raster.rasterize_hard's fragments, one triangle at a time: winner (H * W,) int32
         gets the triangle of least depth (strictly less: the earlier one on equal depth).
         offsets[i] is i in the coordinates' dtype, so that every operation stays in it.
+        valid and the boxes: ``_hard_boxes``.
 
-        Each row of a triangle's box is walked only over the pixels that a float64 bound
-        lets through (``_row_span``); every pixel left is tested as the pure-JAX path tests
-        it (``raster.edge_values``, ``raster.plane_depth``), in the coordinates' dtype."""
+        Each row of a box wider than NARROW_FROM columns is walked only over the pixels that
+        a float64 bound lets through (``_row_span``); every pixel left is tested as the
+        pure-JAX path tests it (``raster.edge_values``, ``raster.plane_depth``), in the
+        coordinates' dtype."""
         one = offsets[1]
         zbuf = np.empty(width * height, x.dtype)
         zbuf[:] = one
         for t in range(x.shape[0]):
-            if n_tiles[t] == 0:
+            if not valid[t]:
                 continue
             negative = area2[t] < 0
             # Edge k is opposite vertex k: from vertex k + 1 to vertex k + 2.
@@ -474,14 +476,13 @@ def _register(key: str) -> str:
                           error_model="numpy")(_HANDLERS[key])  # fmt: skip
     new_capsule = _CAPSULE(("PyCapsule_New", ctypes.pythonapi))
     capsule = new_capsule(handler.address, b"xla._CUSTOM_CALL_TARGET", None)
-    _LIVE.append(handler)  # the compiled code must outlive every program that calls it
-    _registered_keys.add(key)
+    _LIVE[key] = handler  # the compiled code must outlive every program that calls it
     name = PREFIX + key
     jax.ffi.register_ffi_target(name, capsule, platform="cpu")
     return name
 
 
-_LIVE = []
+_LIVE = {}  # key: the handler registered for it
 PREFIX = "diffgz_"  # of every FFI target's name
 
 
@@ -492,16 +493,13 @@ def target_names() -> list[str]:
 
 def registered() -> list[str]:
     """The names of the FFI targets registered so far in this process."""
-    return [PREFIX + key for key in sorted(_registered_keys)]
+    return [PREFIX + key for key in sorted(_LIVE)]
 
 
 def register(name: str) -> None:
     """Register the FFI target ``name`` (one of ``target_names()``), as tracing would: for
     a program read back from disk (``diffgz.programs``) that calls it."""
     _register(name.removeprefix(PREFIX))
-
-
-_registered_keys = set()
 
 
 def _call(name, result, *args):

@@ -17,6 +17,7 @@ its key so that later runs do not try again.
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import json
 import os
@@ -40,7 +41,7 @@ def run(name: str, fn, *args):
     from . import kernel
 
     leaves, treedef = jax.tree_util.tree_flatten(args)
-    path = where / "programs" / f"{name}-{_key(name, treedef, leaves)}"
+    path = where / "programs" / f"{name}-{_key(name, treedef, leaves, kernel)}"
     exported = _read(path, export, kernel)
     if exported is _UNEXPORTABLE:
         return fn(*args)
@@ -53,14 +54,11 @@ def run(name: str, fn, *args):
         try:
             exported = export.export(jax.jit(flat), disabled_checks=checks)(*leaves)
         except Exception:  # noqa: BLE001 - not exportable (a host callback): run it plainly,
-            _write_marker(path)  # and from now on without trying
+            _store(path, {".json": json.dumps({"exportable": False}).encode()})  # and no more tries
             return fn(*args)
-        _write(path, exported, kernel.registered())
-    return _call(exported)(*leaves)
-
-
-def _call(exported):
-    return jax.jit(exported.call)
+        _store(path, {".jaxexport": bytes(exported.serialize()),
+                      ".json": json.dumps({"ffi_targets": kernel.registered()}).encode()})  # fmt: skip
+    return jax.jit(exported.call)(*leaves)
 
 
 def _can_serialize() -> bool:
@@ -91,37 +89,34 @@ def _read(path: Path, export, kernel):
         return None
 
 
-def _write(path: Path, exported, targets) -> None:
+def _store(path: Path, files: dict) -> None:
+    """Write ``path`` + suffix for each (suffix, bytes), each atomically (a reader sees all
+    of a file or none); a read-only cache is left as it is (traced every time, as without)."""
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
-        for suffix, data in ((".jaxexport", bytes(exported.serialize())),
-                             (".json", json.dumps({"ffi_targets": targets}).encode())):  # fmt: skip
+        for suffix, data in files.items():
             tmp = path.with_suffix(f"{suffix}.{os.getpid()}.tmp")
             tmp.write_bytes(data)
-            os.replace(tmp, path.with_suffix(suffix))  # atomic: a reader sees all or nothing
-    except OSError:  # a read-only cache: trace every time, as without it
-        pass
-
-
-def _write_marker(path: Path) -> None:
-    try:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        path.with_suffix(".json").write_text(json.dumps({"exportable": False}))
+            os.replace(tmp, path.with_suffix(suffix))
     except OSError:
         pass
 
 
-def _key(name: str, treedef, leaves) -> str:
-    from . import kernel
-
+@functools.cache
+def _source_digest() -> str:
+    """This package's source, once per process."""
     digest = hashlib.sha256()
     for file in sorted(_PACKAGE.rglob("*.py")):
         digest.update(file.relative_to(_PACKAGE).as_posix().encode())
         digest.update(file.read_bytes())
+    return digest.hexdigest()
+
+
+def _key(name: str, treedef, leaves, kernel) -> str:
     devices = jax.devices()
     parts = [
         name,
-        digest.hexdigest(),
+        _source_digest(),
         jax.__version__,
         _version("jaxlib"),
         _version("numba"),

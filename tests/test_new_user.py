@@ -91,6 +91,7 @@ def test_programs_are_read_back_without_tracing(tmp_path, monkeypatch):
     other = scene.replace(width=16)
     assert programs.run("test", fn, other).shape == (20, 16, 3)
     assert traced == [24, 24, 16] and len(list((tmp_path / "programs").iterdir())) == 4
+
     def unexportable(s):
         traced.append("callback")
         return jax.pure_callback(lambda a: a, jax.ShapeDtypeStruct((), jnp.float32), s.fov)
