@@ -138,6 +138,10 @@ def rasterize(
 # Dense fragments are shaded as listed rows (``raster.list_rows``) at the first of these
 # sizes (fractions of H x W) that holds the rows drawn, and as they are where none does.
 LISTED_SIZES = (3 / 8, 3 / 4, 3 / 2)
+# Images of fewer pixels are shaded dense: there, listing saves little of the run and its
+# branches (compiled each, and again in the gradient) double to triple the compile time
+# (bench/shading_listing.py measures both).
+LISTED_FROM = 128 * 256
 
 
 @jax.jit
@@ -154,11 +158,12 @@ def shade(fragments: Fragments, scene: Scene) -> jax.Array:
 
     Shading costs what is on screen: dense Gouraud and Phong fragments are shaded as the
     rows of the pixels drawn (soft: the slots occupied), listed at one of a few static
-    sizes (``LISTED_SIZES``) chosen at run time by ``lax.switch``; the image is the same.
+    sizes (``LISTED_SIZES``) chosen at run time by ``lax.switch``, from ``LISTED_FROM``
+    pixels up; the image is the same to rounding (float32: 1e-7).
     """
-    if fragments.pixel is not None or scene.interp == "flat":
-        return _shade(fragments, scene)
     H, W, K = fragments.tri.shape
+    if fragments.pixel is not None or scene.interp == "flat" or H * W < LISTED_FROM:
+        return _shade(fragments, scene)
     sizes = [padded_size(f * H * W) for f in LISTED_SIZES if f * H * W < H * W * K]
     branches = [functools.partial(_shade_rows, size=r) for r in sizes] + [_shade]
     level = sum((count_rows(fragments) > r).astype(jnp.int32) for r in sizes)

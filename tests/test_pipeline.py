@@ -168,16 +168,19 @@ def test_float64_render_agrees_with_float32():
     assert np.mean(np.abs(img64 - img32) > 1e-3) < 0.01
 
 
-def test_listed_shading_at_every_size_is_dense_shading():
+def test_listed_shading_at_every_size_is_dense_shading(monkeypatch):
     """shade lists the rows drawn at the first of LISTED_SIZES that holds them (lax.switch);
     scenes from a few pixels to a full screen take every branch, the dense one included, and
-    each gives the image of shading every fragment."""
+    each gives the image of shading every fragment. (32 x 32 is below LISTED_FROM, so the
+    test lowers it; the choice is made when tracing.)"""
     import importlib
 
     from diffgz.presets import sphere_scene
     from diffgz.raster import count_rows
 
     render_module = importlib.import_module("diffgz.pipeline")
+    monkeypatch.setattr(render_module, "LISTED_FROM", 0)
+    jax.clear_caches()
     sphere = sphere_scene(8, 16, width=32, height=32)  # covers 57% of the image from z = 3
     wall = jnp.array([[[-50.0, -50, -2], [50, -50, -2], [50, 50, -2]], [[-50, -50, -2], [50, 50, -2], [-50, 50, -2]]])
     walled = eqx.tree_at(lambda s: (s.mesh.positions, s.mesh.normals), sphere, (
@@ -192,5 +195,6 @@ def test_listed_shading_at_every_size_is_dense_shading():
             levels.add((mode, sum(rows > f for f in render_module.LISTED_SIZES)))
             dense = jax.jit(render_module._shade)(frags, scene)
             np.testing.assert_allclose(np.asarray(diffgz.shade(frags, scene)), np.asarray(dense), atol=1e-6)
+    jax.clear_caches()  # the programs traced with listing below LISTED_FROM
     assert {level for mode, level in levels if mode == "hard"} == {0, 1, 2}  # 2: dense
     assert {level for mode, level in levels if mode == "soft"} >= {0, 2, 3}  # 3: dense
