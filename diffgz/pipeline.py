@@ -161,8 +161,10 @@ def shade(fragments: Fragments, scene: Scene) -> jax.Array:
     sizes (``LISTED_SIZES``) chosen at run time by ``lax.switch``, from ``LISTED_FROM``
     pixels up; the image is the same to rounding (float32: 1e-7).
     """
+    if fragments.pixel is not None or scene.interp == "flat":
+        return _shade(fragments, scene)
     H, W, K = fragments.tri.shape
-    if fragments.pixel is not None or scene.interp == "flat" or H * W < LISTED_FROM:
+    if H * W < LISTED_FROM:
         return _shade(fragments, scene)
     sizes = [padded_size(f * H * W) for f in LISTED_SIZES if f * H * W < H * W * K]
     branches = [functools.partial(_shade_rows, size=r) for r in sizes] + [_shade]
