@@ -44,6 +44,7 @@ def sphere():
     return sphere_scene()  # 960 triangles, 256 x 256
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("mode", ["hard", "soft"])
 def test_peers_sphere_under_jit_value_and_grad(sphere, mode):
     """The issue's failing call: more pairs than the old guessed capacity (about 21 a triangle)."""
@@ -54,6 +55,7 @@ def test_peers_sphere_under_jit_value_and_grad(sphere, mode):
     assert 0.56 < covered < 0.58  # PEERS.md: 57.2%
 
 
+@pytest.mark.slow
 def test_pairs_past_the_first_chunk_are_visited(sphere, pure_jax):
     """A chunk far smaller than the pair list: the loop with a traced trip count draws the
     same fragments as one straight-line step, under jit, grad and vmap."""
@@ -110,6 +112,7 @@ def test_200k_triangle_mesh_at_512(mode):
     assert np.mean(np.any(image != image[0, 0], axis=-1)) > 0.1  # the torus is on screen
 
 
+@pytest.mark.slow
 def test_vmap_and_jacfwd_over_geometry_and_material():
     """vmap over cameras batches the loop's traced trip count; jacfwd (LM's Jacobians) runs
     forward mode through the discrete choice, which passes no tangent."""

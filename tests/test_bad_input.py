@@ -171,11 +171,13 @@ def test_cli_unwritable_output_permission(tmp_path, capsys):
     assert "cannot write image" in _one_line_error(capsys)
 
 
+@pytest.mark.slow
 def test_cli_unwritable_output(tmp_path, capsys):
     assert main(["render", "-o", str(tmp_path / "no-such-dir" / "o.png")]) == 1
     assert "o.png: cannot write image" in _one_line_error(capsys)
 
 
+@pytest.mark.slow
 def test_cli_unknown_output_format(tmp_path, capsys):
     assert main(["render", "-o", str(tmp_path / "o.jpg")]) == 1
     assert "output must end in .ppm or .png" in _one_line_error(capsys)

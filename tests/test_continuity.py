@@ -88,6 +88,7 @@ def test_soft_image_is_continuous_where_the_kept_candidates_change(K):
             assert change[1e-6] <= 0.03 * change[1e-4] and change[1e-8] <= 0.03 * change[1e-6], (K, change)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("K", [1, 2, 4])
 def test_soft_gradient_matches_central_differences_on_crossing_layers(K):
     with jax.enable_x64(True):
@@ -134,6 +135,7 @@ def test_smoothed_sign_rule_is_continuous_where_a_light_switches(sweep):
         assert soft <= 40 * 1e-4, soft
 
 
+@pytest.mark.slow
 def test_smoothed_sign_rule_is_the_rule_away_from_its_boundaries():
     """Where |N.L| and |N.E| are at least the width for every light, the smoothed rule is the
     rule bit for bit; at N.L = 0 or N.E = 0 exactly it gives 0 and finite gradients."""
@@ -155,6 +157,7 @@ def test_smoothed_sign_rule_is_the_rule_away_from_its_boundaries():
     assert all(np.all(np.isfinite(np.asarray(g))) for g in grad)
 
 
+@pytest.mark.slow
 def test_soft_fragments_carry_the_sign_width_in_gammas():
     scene = default_scene()
     soft = diffgz.rasterize(scene, "soft", gamma=0.02)

@@ -27,6 +27,7 @@ def reference():
     return diffgz.load_scene(SCENES / "pot4.cam.p.json"), HW4 / "pot4.cam.p.ppm"
 
 
+@pytest.mark.slow
 def test_reference_material_fit():
     """The course's own 8-bit image, lights known: Ka, Kd, Ks, spec from far away."""
     scene, target = reference()
@@ -60,6 +61,7 @@ def test_reference_material_fit():
     assert np.all(r_fg[background] == 0) and problem.n_residuals == 3 * int(np.sum(~background))
 
 
+@pytest.mark.slow
 def test_reference_light_fit():
     scene, target = reference()
     result = solve(build_problem(scene, target, "lights", "lights=0.5"), "lm")
@@ -68,6 +70,7 @@ def test_reference_light_fit():
     assert result.converged
 
 
+@pytest.mark.slow
 def test_bin_centres_beat_the_naive_reading():
     """The HW4 display's bin centre (16 v + 8) / 4095, not v / 255: the naive reading biases
     Ka by about 6% and Kd by about 0.4% on the reference image."""
@@ -88,6 +91,7 @@ def small_teapot(size=96):
     return diffgz.load_scene(SCENES / "pot4.cam.p.json").replace(width=size, height=size)
 
 
+@pytest.mark.slow
 def test_noiseless_synthetic_recovery_with_the_gauge_fixed():
     scene = small_teapot(128)
     target = synthetic_target(scene)
@@ -99,6 +103,7 @@ def test_noiseless_synthetic_recovery_with_the_gauge_fixed():
     assert result.history[-1]["param_error"] <= 1e-4 and result.history[0]["param_error"] > 0.1
 
 
+@pytest.mark.slow
 def test_noisy_errors_lie_within_three_standard_errors():
     scene = small_teapot(128)
     target = synthetic_target(scene, noise=1 / 255, seed=0)
@@ -113,6 +118,7 @@ def test_noisy_errors_lie_within_three_standard_errors():
     assert result.identifiability["residual_sd"] == pytest.approx(1 / 255, rel=0.05)
 
 
+@pytest.mark.slow
 def test_gauge_ambiguous_request_is_refused_or_reported():
     from diffgz.scene import material
 
@@ -140,6 +146,7 @@ def test_gauge_ambiguous_request_is_refused_or_reported():
     assert result.stderr["material"]["kd"][0] is None and result.meaningful["material"]["kd"] is False
 
 
+@pytest.mark.slow
 def test_several_targets_share_the_parameters():
     """Two lightings of one geometry: the material is fitted to both at once."""
     scene = default_scene(48, 48)
@@ -152,6 +159,7 @@ def test_several_targets_share_the_parameters():
     assert result.history[-1]["param_error"] < 1e-4
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("solver", ["gn", "dogleg", "bfgs", "adam"])
 def test_every_solver_recovers_the_material(solver):
     scene = default_scene(48, 48)
@@ -178,6 +186,7 @@ def test_soft_mode_fits_the_field_of_view():
     np.testing.assert_allclose(result.params["material"]["kd"], np.asarray(scene.material.kd), atol=1e-3)
 
 
+@pytest.mark.slow
 def test_parameter_ranges_and_parsing():
     scene = default_scene(32, 32)
     assert parse_init("kd=0.7/0.6/0.5,spec=5")["kd"].tolist() == [0.7, 0.6, 0.5]
@@ -201,6 +210,7 @@ def test_parameter_ranges_and_parsing():
     assert solve(problem, "lm", uncertainty=False).q.min() > EDGE
 
 
+@pytest.mark.slow
 def test_target_checks(tmp_path):
     scene = default_scene(32, 32)
     with pytest.raises(FitError, match="the target is 16x16, the scene renders 32x32"):
@@ -233,6 +243,7 @@ def run_cli(*args, cwd=None):
     return subprocess.run([sys.executable, "-m", "fitting", *args], capture_output=True, text=True, cwd=cwd or ROOT, timeout=600)
 
 
+@pytest.mark.slow
 def test_cli_fit_writes_the_result(tmp_path):
     scene_path, target = (SCENES / "pot4.cam.p.json"), (HW4 / "pot4.cam.p.ppm")
     require_shared()
@@ -257,6 +268,7 @@ def test_cli_fit_writes_the_result(tmp_path):
     assert iio.imread(tmp_path / "result.residual.png").shape == (256, 256, 3)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(
     "args, message, status",
     [
@@ -280,6 +292,7 @@ def test_cli_bad_input_is_one_line(tmp_path, args, message, status):
     assert not (tmp_path / "r.json").exists()
 
 
+@pytest.mark.slow
 def test_cli_demo_needs_no_files(tmp_path):
     p = run_cli("fit", "--quiet", "--out", str(tmp_path / "demo.json"), cwd=tmp_path)
     assert p.returncode == 0, p.stderr
@@ -288,25 +301,12 @@ def test_cli_demo_needs_no_files(tmp_path):
     assert abs(params["spec"] - 32) < 0.5
 
 
+# The quick report (every file written, ten fits a mode, each solver at 1e-4 on the
+# noiseless target, the 8-bit floor, one target column name) is checked by
+# notebooks/03_material_fitting.ipynb, which runs it, in tests/test_notebooks.py.
+
+
 @pytest.mark.slow
-def test_report_quick(tmp_path):
-    from fitting.report import run_report
-
-    out = run_report(tmp_path, quick=True, modes=("hard",))
-    for name in ("history.csv", "summary.csv", "summary.md", "error_vs_time.png"):
-        assert (tmp_path / name).stat().st_size > 0
-    rows = {(r["target"], r["solver"]): r for r in out["summary"]}
-    assert len(rows) == 10
-    for solver in ("lm", "gn", "dogleg", "bfgs"):
-        assert rows[("none", solver)]["time_to_0.0001"] is not None
-        # 8-bit targets: the rounding leaves an error floor above 1e-4 at 64 px, below 1e-2.
-        assert 1e-4 < rows[("8-bit", solver)]["final_error"] < 1e-2
-    assert "Adam / LM" in (tmp_path / "summary.md").read_text()
-    # One name for the target column in both files.
-    assert (tmp_path / "summary.csv").read_text().splitlines()[0].split(",")[2] == "target"
-    assert "| size | mode | target |" in (tmp_path / "summary.md").read_text()
-
-
 def test_an_interrupted_fit_keeps_its_work():
     """Ctrl-C during the iterations returns the last iterate, its history and a message."""
     scene = default_scene(32, 32)

@@ -106,6 +106,7 @@ def test_no_nan_or_inf_anywhere(seed, degenerate, zero_normal, zero_light, spec,
         assert bool(grad_ok), f"{mode} gradient not finite (seed {seed})"
 
 
+@pytest.mark.slow
 def test_the_check_can_fail():
     """The property is not vacuous: a NaN input is reported in both the image and gradient."""
     scene = make_scene(0, "none", False, False, 32.0, 60.0, 10.0)

@@ -12,6 +12,7 @@ from diffgz.errors import GzError
 from diffgz.examples import application4
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("interp,scene", [("normals", "pot4.cam.p"), ("color", "pot4.cam.g")])
 def test_application4_replay_equals_cli_byte_for_byte(interp, scene, tmp_path):
     require_shared()
@@ -21,6 +22,7 @@ def test_application4_replay_equals_cli_byte_for_byte(interp, scene, tmp_path):
     assert app_out.read_bytes() == cli_out.read_bytes()
 
 
+@pytest.mark.slow
 def test_application4_default_camera_equals_cli(tmp_path):
     require_shared()
     app_out, cli_out = tmp_path / "output.ppm", tmp_path / "cli.ppm"

@@ -8,12 +8,14 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 
 import diffgz
 from diffgz import soft
 from diffgz.presets import default_scene
 
 
+@pytest.mark.slow
 def test_looped_occlusion_matches_unrolled():
     """K = 8 both ways, float64, with coincident layers (z' ties) and empty slots (D = 0)."""
     with jax.enable_x64(True):
@@ -37,6 +39,7 @@ def test_looped_occlusion_matches_unrolled():
             np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-13)
 
 
+@pytest.mark.slow
 def test_large_K_gives_the_untruncated_image_and_gradient():
     """Where no pixel has more than 16 candidates, K = 16 (looped) and K = 40 give the same
     image and material gradient, and K = 8 (unrolled) truncates."""

@@ -105,6 +105,7 @@ def test_zbuffer_matches_pure_jax_in_float64():
         np.testing.assert_array_equal(got, want)
 
 
+@pytest.mark.slow
 def test_course_scenes_same_winners_and_candidates():
     """The six reference scenes: the same hard winners and the same soft candidates (K = 4,
     packed keys), hence the same images."""

@@ -50,6 +50,7 @@ print(json.dumps({"dir": str(where), "sum": float(image.sum()), **cache_counts()
 """
 
 
+@pytest.mark.slow
 def test_a_second_process_reads_the_first_ones_programs(tmp_path):
     first = json.loads(_python(_CACHED_RENDER, DIFFGZ_CACHE_DIR=str(tmp_path)).splitlines()[-1])
     written = sorted(p.name for p in tmp_path.iterdir())
@@ -62,6 +63,7 @@ def test_a_second_process_reads_the_first_ones_programs(tmp_path):
     assert off["dir"] == "None" and off["hits"] == 0
 
 
+@pytest.mark.slow
 def test_programs_are_read_back_without_tracing(tmp_path, monkeypatch):
     """diffgz.programs: the first run exports the program, a later one reads it back and
     never traces the function; a damaged file is replaced; another size is another key."""
@@ -241,6 +243,7 @@ def test_history_entries_are_named_and_times_add_up(small_fit):
     assert record["analysis_s"] > 0
 
 
+@pytest.mark.slow
 def test_solve_times_add_up_to_the_call():
     from fitting import build_problem, solve, synthetic_target
     from diffgz.presets import sphere_scene

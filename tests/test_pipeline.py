@@ -6,6 +6,7 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 
 import diffgz
 from conftest import triangle_scene
@@ -59,6 +60,7 @@ def _square():
     return p[idx], n[idx]
 
 
+@pytest.mark.slow
 def test_flat_mode_uses_first_vertex_normal():
     positions, normals = _square()
     scene = triangle_scene(positions, normals, interp="flat", width=24, height=24)
@@ -88,6 +90,7 @@ def test_flat_mode_without_lights_uses_rgb_color():
     np.testing.assert_array_equal(image[tri == 1][0], np.asarray(colors[1]))
 
 
+@pytest.mark.slow
 def test_gouraud_interpolates_vertex_colours_and_phong_renormalises():
     positions, normals = _square()
     gouraud = triangle_scene(positions, normals, interp="color", width=24, height=24)
@@ -121,6 +124,7 @@ def test_background_is_exact_in_the_display():
     np.testing.assert_array_equal(np.asarray(ctoi(v / 4095.0)), np.asarray(v))
 
 
+@pytest.mark.slow
 def test_jit_vmap_grad_through_render_rasterize_shade():
     scene = default_scene(48, 48)
     eager = diffgz.render(scene)
@@ -159,6 +163,7 @@ def test_jit_vmap_grad_through_render_rasterize_shade():
     np.testing.assert_allclose(np.asarray(vm), np.asarray(batch), atol=1e-6)
 
 
+@pytest.mark.slow
 def test_float64_render_agrees_with_float32():
     with jax.enable_x64(True):
         scene64 = default_scene(40, 40, dtype=jnp.float64)
@@ -168,6 +173,7 @@ def test_float64_render_agrees_with_float32():
     assert np.mean(np.abs(img64 - img32) > 1e-3) < 0.01
 
 
+@pytest.mark.slow
 def test_listed_shading_at_every_size_is_dense_shading(monkeypatch):
     """shade lists the rows drawn at the first of LISTED_SIZES that holds them (lax.switch);
     scenes from a few pixels to a full screen take every branch, the dense one included, and

@@ -53,7 +53,9 @@ def run(screen, width, height, tile=4, chunk=None, in_front=None):
 
 
 @pytest.mark.parametrize("seed", range(6))
-@pytest.mark.parametrize("tile, chunk, path", [(4, None, "kernel"), (8, None, "kernel"), (4, None, "jax"), (4, 7, "jax")])
+@pytest.mark.parametrize("tile, chunk, path", [(4, None, "kernel"), (8, None, "kernel"),
+                                              pytest.param(4, None, "jax", marks=pytest.mark.slow),
+                                              pytest.param(4, 7, "jax", marks=pytest.mark.slow)])  # fmt: skip
 def test_matches_all_pairs_model_on_exact_grid(seed, tile, chunk, path, request):
     """Vertices on a 1/8-pixel grid: edge functions are exact in float32, so many samples lie
     exactly on edges and the tie rule is exercised; depths are constant per triangle with
@@ -133,6 +135,7 @@ def test_offscreen_and_huge_triangles(path, request):
     assert np.all(np.asarray(frags.tri) == 1)
 
 
+@pytest.mark.slow
 def test_chunk_size_changes_nothing_and_is_checked(pure_jax):
     """The pair list is visited in loop steps of ``chunk`` pairs: any chunk gives the same
     fragments, under jit included (a traced trip count); chunk and tile are checked."""
@@ -169,6 +172,7 @@ def test_barycentrics_interpolate_the_plane():
     np.testing.assert_allclose(np.asarray(frags.depth[..., 0])[inside], (bary @ np.array([0.2, 0.4, 0.8]))[inside], atol=1e-6)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("T", [50, 1 << 16])  # packed keys; T too large to pack: float keys
 def test_select_top_quantised_keys_keep_order_and_ties(T):
     rng = np.random.default_rng(3)

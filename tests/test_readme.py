@@ -6,9 +6,12 @@ import os
 import re
 from pathlib import Path
 
+import pytest
+
 from conftest import ROOT, require_shared
 
 
+@pytest.mark.slow
 def test_readme_python_example_runs(monkeypatch):
     require_shared()
     text = (ROOT / "README.md").read_text()

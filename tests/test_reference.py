@@ -14,6 +14,7 @@ BACKGROUND_8BIT = (128, 112, 96)
 ALLOWED = {"pot4.cam.p": 15, "pot4.cam.g": 20, "pot4.p": 60, "pot4.g": 60, "tri.cam.p": 0, "tri.cam.g": 0}
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", sorted(ALLOWED))
 def test_cli_render_matches_reference(name, tmp_path, capsys):
     require_shared()
@@ -35,6 +36,7 @@ def test_cli_render_matches_reference(name, tmp_path, capsys):
     assert n_diff <= ALLOWED[name], f"{name}: {n_diff} pixels differ"
 
 
+@pytest.mark.slow
 def test_ppm_header_is_the_course_format(tmp_path):
     require_shared()
     out = tmp_path / "tri.ppm"
@@ -44,6 +46,7 @@ def test_ppm_header_is_the_course_format(tmp_path):
     assert len(data) == len(b"P6 256 256 255\n") + 256 * 256 * 3
 
 
+@pytest.mark.slow
 def test_cli_interp_override_gives_the_gouraud_reference(tmp_path):
     require_shared()
     p, g = tmp_path / "p.ppm", tmp_path / "g.ppm"

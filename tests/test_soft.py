@@ -68,6 +68,7 @@ PARAMETERS = {
 }
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", sorted(PARAMETERS))
 def test_gradient_matches_central_differences_float64(name):
     with jax.enable_x64(True):
@@ -141,6 +142,7 @@ def _scenes():
     return scenes
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("mode", ["hard", "soft"])
 def test_images_and_gradients_are_finite(mode):
     for name, scene in _scenes():
@@ -151,6 +153,7 @@ def test_images_and_gradients_are_finite(mode):
             assert np.all(np.isfinite(np.asarray(leaf))), name
 
 
+@pytest.mark.slow
 def test_rasterize_once_reshade_many():
     scene = default_scene(40, 40)
     frags = diffgz.rasterize(scene, "soft", sigma=0.5, gamma=0.01)
@@ -164,6 +167,7 @@ def test_rasterize_once_reshade_many():
     assert not np.allclose(np.asarray(batch[0]), np.asarray(batch[1]))
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("mode", ["hard", "soft"])
 def test_compact_fragments_shade_as_dense(mode):
     # equal to float32 rounding: compact and dense rows compile to differently vectorised pow
@@ -188,6 +192,7 @@ def test_compact_fragments_shade_as_dense(mode):
         jax.block_until_ready(diffgz.compact(dense, size=8))
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("dtype", ["float32", "float64"])
 def test_vmap_over_cameras_and_lights(dtype):
     with jax.enable_x64(dtype == "float64"):
@@ -260,6 +265,7 @@ def _reach_counts(scene, reach):
     return np.stack(d, axis=-1) + reach  # > 0 where the triangle reaches
 
 
+@pytest.mark.slow
 def test_truncated_counts_the_pixels_with_more_than_K_candidates():
     scene = small_scene(jnp.float32)
     sigma = 1.5

@@ -10,7 +10,7 @@ import pytest
 
 import diffgz
 from fitting import stability
-from fitting.stability import SIZE, TOLERANCE, Suite, build_scene, cases, passes
+from fitting.stability import SIZE, Suite, build_scene, cases
 
 CASES = {c.name: c for c in cases()}
 
@@ -26,15 +26,10 @@ def rows_of(suite, name):
         return [suite.run(case, mode, dtype) for mode in case.modes for dtype in (jnp.float32, jnp.float64)]
 
 
-@pytest.mark.slow
-@pytest.mark.parametrize("name", list(CASES))
-def test_stability_row(suite, name):
-    """Finite image and gradients in both precisions and modes; where smooth, the gradient
-    within 1e-4 (float64) and 1e-2 (float32) of float64 central differences."""
-    for row in rows_of(suite, name):
-        assert row.forward_finite and row.gradient_finite, stability.format_row(row)
-        assert row.error is None or row.error <= TOLERANCE[row.dtype], stability.format_row(row)
-        assert passes(row)
+# Every row of the suite (finite image and gradients in both precisions and modes; where
+# smooth, the gradient within 1e-4 in float64 and 1e-2 in float32 of float64 central
+# differences) is checked by notebooks/04_stability.ipynb, which runs the whole suite and
+# asserts stability.passes on each row, in tests/test_notebooks.py; so are the stiff fits.
 
 
 def test_the_suite_covers_the_issue():
@@ -71,6 +66,7 @@ def without(index):
     return edit
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("mode", ["hard", "soft"])
 @pytest.mark.parametrize("name", ["degenerate: coincident vertices", "degenerate: two coincident vertices",
                                   "vertex behind the eye", "triangle straddling the eye"])  # fmt: skip
@@ -118,6 +114,7 @@ def test_shared_edge_through_pixel_centres():
     np.testing.assert_allclose(np.asarray(soft.background)[inner, SIZE // 2], 0, atol=1e-6)
 
 
+@pytest.mark.slow
 def test_sign_rule_boundary_passes_no_gradient():
     """shade.lighting: at N.L = 0 exactly a light adds nothing and has zero gradient in L;
     at N.L = 1e-7 it is lit and its gradient in L is that of the lit side."""
@@ -130,6 +127,7 @@ def test_sign_rule_boundary_passes_no_gradient():
         assert bool(np.any(np.asarray(grad) != 0)) == lit
 
 
+@pytest.mark.slow
 def test_saturated_pixels_pass_no_gradient():
     """The colour clamp: where every lit pixel is saturated, Kd and the light colours get 0."""
     scene, frags, image = render("saturation: light colours 10")
@@ -184,17 +182,3 @@ def test_materialized_and_materialized_gradient_change_no_value_or_derivative():
         np.testing.assert_allclose(np.asarray(jax.grad(g)(x)), np.asarray(jax.grad(plain)(x)), rtol=1e-6)
         np.testing.assert_allclose(np.asarray(jax.jacfwd(g)(x)), np.asarray(jax.jacfwd(plain)(x)), rtol=1e-6)
         assert np.isnan(float(jax.jit(g)(x.at[0].set(jnp.nan))))
-
-
-@pytest.mark.slow
-def test_stiff_fits_converge_or_stop_cleanly():
-    fits = {f.name: f for f in stability.stiff_fits()}
-    assert len(fits) == 6
-    for f in fits.values():
-        assert f.finite, f.name
-        assert all(np.isfinite(e["loss"]) for e in f.history), f.name
-        assert f.ok, (f.name, f.relative_error, f.message)
-    corner = fits.pop("8-bit target (256 px), from ks=0.9, spec=2")
-    assert not corner.converged and "degenerate corner" in corner.message and "spec" in corner.message
-    for f in fits.values():  # the others reach 1e-3
-        assert f.converged and f.relative_error <= 1e-3, (f.name, f.relative_error, f.message)
