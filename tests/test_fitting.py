@@ -301,9 +301,23 @@ def test_cli_demo_needs_no_files(tmp_path):
     assert abs(params["spec"] - 32) < 0.5
 
 
-# The quick report (every file written, ten fits a mode, each solver at 1e-4 on the
-# noiseless target, the 8-bit floor, one target column name) is checked by
-# notebooks/03_material_fitting.ipynb, which runs it, in tests/test_notebooks.py.
+@pytest.mark.slow
+def test_report_quick(tmp_path):
+    from fitting.report import run_report
+
+    out = run_report(tmp_path, quick=True, modes=("hard",))
+    for name in ("history.csv", "summary.csv", "summary.md", "error_vs_time.png"):
+        assert (tmp_path / name).stat().st_size > 0
+    rows = {(r["target"], r["solver"]): r for r in out["summary"]}
+    assert len(rows) == 10
+    for solver in ("lm", "gn", "dogleg", "bfgs"):
+        assert rows[("none", solver)]["time_to_0.0001"] is not None
+        # 8-bit targets: the rounding leaves an error floor above 1e-4 at 64 px, below 1e-2.
+        assert 1e-4 < rows[("8-bit", solver)]["final_error"] < 1e-2
+    assert "Adam / LM" in (tmp_path / "summary.md").read_text()
+    # One name for the target column in both files.
+    assert (tmp_path / "summary.csv").read_text().splitlines()[0].split(",")[2] == "target"
+    assert "| size | mode | target |" in (tmp_path / "summary.md").read_text()
 
 
 @pytest.mark.slow

@@ -10,7 +10,7 @@ import pytest
 
 import diffgz
 from fitting import stability
-from fitting.stability import SIZE, Suite, build_scene, cases
+from fitting.stability import SIZE, TOLERANCE, Suite, build_scene, cases, passes
 
 CASES = {c.name: c for c in cases()}
 
@@ -26,10 +26,15 @@ def rows_of(suite, name):
         return [suite.run(case, mode, dtype) for mode in case.modes for dtype in (jnp.float32, jnp.float64)]
 
 
-# Every row of the suite (finite image and gradients in both precisions and modes; where
-# smooth, the gradient within 1e-4 in float64 and 1e-2 in float32 of float64 central
-# differences) is checked by notebooks/04_stability.ipynb, which runs the whole suite and
-# asserts stability.passes on each row, in tests/test_notebooks.py; so are the stiff fits.
+@pytest.mark.slow
+@pytest.mark.parametrize("name", list(CASES))
+def test_stability_row(suite, name):
+    """Finite image and gradients in both precisions and modes; where smooth, the gradient
+    within 1e-4 (float64) and 1e-2 (float32) of float64 central differences."""
+    for row in rows_of(suite, name):
+        assert row.forward_finite and row.gradient_finite, stability.format_row(row)
+        assert row.error is None or row.error <= TOLERANCE[row.dtype], stability.format_row(row)
+        assert passes(row)
 
 
 def test_the_suite_covers_the_issue():
@@ -182,3 +187,17 @@ def test_materialized_and_materialized_gradient_change_no_value_or_derivative():
         np.testing.assert_allclose(np.asarray(jax.grad(g)(x)), np.asarray(jax.grad(plain)(x)), rtol=1e-6)
         np.testing.assert_allclose(np.asarray(jax.jacfwd(g)(x)), np.asarray(jax.jacfwd(plain)(x)), rtol=1e-6)
         assert np.isnan(float(jax.jit(g)(x.at[0].set(jnp.nan))))
+
+
+@pytest.mark.slow
+def test_stiff_fits_converge_or_stop_cleanly():
+    fits = {f.name: f for f in stability.stiff_fits()}
+    assert len(fits) == 6
+    for f in fits.values():
+        assert f.finite, f.name
+        assert all(np.isfinite(e["loss"]) for e in f.history), f.name
+        assert f.ok, (f.name, f.relative_error, f.message)
+    corner = fits.pop("8-bit target (256 px), from ks=0.9, spec=2")
+    assert not corner.converged and "degenerate corner" in corner.message and "spec" in corner.message
+    for f in fits.values():  # the others reach 1e-3
+        assert f.converged and f.relative_error <= 1e-3, (f.name, f.relative_error, f.message)
