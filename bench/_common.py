@@ -5,12 +5,9 @@ from __future__ import annotations
 import os
 import platform
 import time
-from pathlib import Path
 
 import jax
 import numpy as np
-
-SHARED = Path(__file__).resolve().parents[2] / "shared"
 
 
 def machine() -> str:
@@ -46,17 +43,10 @@ def timed_side_by_side(calls, repeats=20):
 
 
 def teapot_scene(interp="normals", size=256):
-    """pot4.cam.p from ../shared, resized; the built-in torus where ../shared is absent."""
-    import diffgz
-    from diffgz.presets import default_scene
+    """pot4.cam.p from the course's data, resized; the built-in torus where they are absent."""
+    from diffgz.data import teapot_or_torus
 
-    path = SHARED / "scenes" / "pot4.cam.p.json"
-    if path.is_file():
-        scene, name = diffgz.load_scene(path), "teapot (pot4.asc, 896 triangles)"
-    else:
-        scene, name = default_scene(), "built-in torus (../shared absent)"
-    scene = scene.replace(width=size, height=size, interp=interp)
-    return scene, name
+    return teapot_or_torus(size, interp)
 
 
 def parse_repeats(doc: str, quick_help: str) -> tuple[int, bool]:

@@ -1,8 +1,8 @@
 """The peers' benchmark scene (../shared/bench/PEERS.md) in diffgz and in a vectorised numpy
 z-buffer, timed side by side in one process (float32, 256 x 256).
 
-    python bench/peers_scene.py            # 1k and 10k triangles, 20 rounds
-    python bench/peers_scene.py --quick    # 5 rounds
+    python -m bench.peers_scene            # 1k and 10k triangles, 20 rounds
+    python -m bench.peers_scene --quick    # 5 rounds
 
 Rows: one render ("fwd") and the value and gradient of the MSE against a target rendered
 with Kd = 0.5, in Kd and Ks, through the full render ("grad"). diffgz runs each as one
@@ -15,20 +15,15 @@ round, and the table gives medians and speed-ups over numpy measured in the same
 
 from __future__ import annotations
 
-import sys
-from pathlib import Path
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-
-import equinox as eqx  # noqa: E402
-import jax  # noqa: E402
-import jax.numpy as jnp  # noqa: E402
-import numpy as np  # noqa: E402
-
-import diffgz  # noqa: E402
-from _common import machine, parse_repeats, timed_side_by_side  # noqa: E402
-from diffgz.presets import sphere_scene  # noqa: E402
-from diffgz.pipeline import image_normals, screen_space  # noqa: E402
+import diffgz
+from bench._common import machine, parse_repeats, timed_side_by_side
+from diffgz.presets import sphere_scene
+from diffgz.pipeline import image_normals, screen_space
 
 EYE = np.array([0.0, 0.0, -1.0], np.float32)  # E in image space
 

@@ -1,6 +1,6 @@
 """Hard-mode render times: compile and warm (median of 20), float32.
 
-    python bench/render_hard.py
+    python -m bench.render_hard
 
 "render()" is one compiled program (rasterize + shade) for any scene; "pairs" is the number
 of (triangle, tile) pairs it visits and "chunk" the static number it visits per loop step.
@@ -8,15 +8,10 @@ of (triangle, tile) pairs it visits and "chunk" the static number it visits per 
 
 from __future__ import annotations
 
-import sys
-from pathlib import Path
-
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-
-import diffgz  # noqa: E402
-from _common import machine, teapot_scene, timed  # noqa: E402
-from diffgz.raster import chunk_size, count_pairs  # noqa: E402
-from diffgz.pipeline import screen_space  # noqa: E402
+import diffgz
+from bench._common import machine, teapot_scene, timed
+from diffgz.raster import chunk_size, count_pairs
+from diffgz.pipeline import screen_space
 
 
 def main():

@@ -1,9 +1,9 @@
 """Render time and peak memory at scale: the package's torus at 1k, 100k and 1M triangles,
 rendered at 256, 1024 and 2048 pixels square (float32).
 
-    python bench/render_scale.py                         # this checkout
-    python bench/render_scale.py --against ../old        # and another checkout, side by side
-    python bench/render_scale.py --sizes 1024 --triangles 1000000
+    python -m bench.render_scale                         # this checkout
+    python -m bench.render_scale --against ../old        # and another checkout, side by side
+    python -m bench.render_scale --sizes 1024 --triangles 1000000
 
 Each (checkout, triangles, size) case runs in a fresh process, so that its peak resident
 memory (ru_maxrss, the mesh included; "base MB" is the process before the first render) is

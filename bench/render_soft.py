@@ -1,8 +1,8 @@
 """Soft-mode cost against the hard render, and the soft image's error against its run time.
 
-    python bench/render_soft.py            # 256 and 512, float32
-    python bench/render_soft.py --quick    # 256 only, fewer repeats
-    python bench/render_soft.py --k-only   # only the table over K (compile and warm)
+    python -m bench.render_soft            # 256 and 512, float32
+    python -m bench.render_soft --quick    # 256 only, fewer repeats
+    python -m bench.render_soft --k-only   # only the table over K (compile and warm)
 
 Every row is measured in this one run (median of the warm calls, compile excluded; the cost
 table's rows interleaved, one call of each per round), on the teapot (pot4.cam.p, Phong)
@@ -15,18 +15,15 @@ program: arguments + outputs + temporary buffers (the CPU has no allocator stati
 from __future__ import annotations
 
 import sys
-from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
 
-import equinox as eqx  # noqa: E402
-import jax  # noqa: E402
-import jax.numpy as jnp  # noqa: E402
-import numpy as np  # noqa: E402
-
-import diffgz  # noqa: E402
-from _common import machine, parse_repeats, teapot_scene, timed, timed_side_by_side  # noqa: E402
-from diffgz.scene import material  # noqa: E402
+import diffgz
+from bench._common import machine, parse_repeats, teapot_scene, timed, timed_side_by_side
+from diffgz.scene import material
 
 SIGMA, GAMMA, K = 0.5, 0.01, 4
 

@@ -1,7 +1,7 @@
 """Listed against dense shading: compile and warm times of the render and of its gradient
 in Kd, on the teapot (pot4.cam.p) at several sizes, float32, in one run.
 
-    python bench/shading_listing.py [--quick]
+    python -m bench.shading_listing [--quick]
 
 ``diffgz.pipeline.shade`` lists the rows drawn (a ``lax.switch`` over a few static sizes)
 from ``LISTED_FROM`` pixels up and shades every fragment below; this prints what each
@@ -10,19 +10,15 @@ choice costs at each size, which is how that threshold was set.
 
 from __future__ import annotations
 
-import sys
 import time
-from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
+import equinox as eqx
+import jax
+import jax.numpy as jnp
 
-import equinox as eqx  # noqa: E402
-import jax  # noqa: E402
-import jax.numpy as jnp  # noqa: E402
-
-import diffgz  # noqa: E402
-from _common import machine, parse_repeats, teapot_scene, timed_side_by_side  # noqa: E402
-from diffgz import pipeline  # noqa: E402
+import diffgz
+from bench._common import machine, parse_repeats, teapot_scene, timed_side_by_side
+from diffgz import pipeline
 
 
 def programs(scene, mode, listed: bool):

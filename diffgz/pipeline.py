@@ -140,7 +140,7 @@ def rasterize(
 LISTED_SIZES = (3 / 8, 3 / 4, 3 / 2)
 # Images of fewer pixels are shaded dense: there, listing saves little of the run and its
 # branches (compiled each, and again in the gradient) double to triple the compile time
-# (bench/shading_listing.py measures both).
+# (python -m bench.shading_listing measures both).
 LISTED_FROM = 128 * 256
 
 

@@ -1,12 +1,12 @@
 """Error against run time: every solver, both modes, several sizes, on a standard problem.
 
-The standard problem: the teapot (pot4.cam.p from ../shared; the built-in torus where it is
-absent) under the HW4 lights, fitting Ka, Kd, Ks and spec (lights known) from kd=0.3,
-ks=0.8, ka=0.3, spec=5. Each mode's target is that mode's own render at the true values
-(so the true parameters are known exactly), as a float image ("none") or as an HW4 8-bit
-display ("8-bit": the 12-bit truncation and >> 4, read back as bin centres); at 256, hard
-mode, also the course's own image pot4.cam.p.ppm ("course": made by a program none of us
-wrote, true values those of its scene file).
+The standard problem: the teapot (pot4.cam.p from the course's data, ``diffgz.data``; the
+built-in torus where they are absent) under the HW4 lights, fitting Ka, Kd, Ks and spec
+(lights known) from kd=0.3, ks=0.8, ka=0.3, spec=5. Each mode's target is that mode's own
+render at the true values (so the true parameters are known exactly), as a float image
+("none") or as an HW4 8-bit display ("8-bit": the 12-bit truncation and >> 4, read back as
+bin centres); at 256, hard mode, also the course's own image pot4.cam.p.ppm ("course": made
+by a program none of us wrote, true values those of its scene file).
 
 Writes DIR/history.csv (every iteration of every run), DIR/summary.csv and DIR/summary.md
 (time to 1e-2 and 1e-4 relative parameter error, final error, iterations, compile time)
@@ -23,7 +23,7 @@ from pathlib import Path
 
 import jax
 
-import diffgz
+from diffgz import data
 
 from .problem import build_problem, synthetic_target
 from .progress import Progress
@@ -32,16 +32,7 @@ from .solvers import SOLVERS, solve
 FIT = "ka,kd,ks,spec"
 INIT = "kd=0.3,ks=0.8,ka=0.3,spec=5"
 THRESHOLDS = (1e-2, 1e-4)
-SHARED = Path(__file__).resolve().parents[2] / "shared"
-
-
-def standard_scene(size: int):
-    path = SHARED / "scenes" / "pot4.cam.p.json"
-    if path.is_file():
-        return diffgz.load_scene(path).replace(width=size, height=size), "teapot (pot4.cam.p)"
-    from diffgz.presets import default_scene
-
-    return default_scene(size, size), "built-in torus (../shared absent)"
+COURSE_TARGET = ("hw4", f"{data.TEAPOT}.ppm")  # the course's own render of the teapot (256 x 256)
 
 
 def time_to(history, threshold) -> float | None:
@@ -53,9 +44,9 @@ def time_to(history, threshold) -> float | None:
 
 
 def run_one(size, mode, noise, solver, max_steps=None):
-    scene, name = standard_scene(size)
+    scene, name = data.teapot_or_torus(size)
     if noise == "course":  # the course's own reference image (256 x 256, hard mode)
-        target = SHARED / "hw4" / "pot4.cam.p.ppm"
+        target = data.course_file(*COURSE_TARGET)
     else:
         target = synthetic_target(scene, quantize=(noise == "8-bit"), mode=mode)
     problem = build_problem(scene, target, FIT, INIT, mode=mode)
@@ -109,7 +100,7 @@ def run_report(out, quick: bool = False, sizes=None, solvers=SOLVERS, modes=("ha
 
 
 def _has_course(size, mode) -> bool:
-    return size == 256 and mode == "hard" and (SHARED / "hw4" / "pot4.cam.p.ppm").is_file()
+    return size == 256 and mode == "hard" and data.course_file(*COURSE_TARGET) is not None
 
 
 def adam_ratios(summary) -> list[dict]:

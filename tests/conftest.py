@@ -20,7 +20,11 @@ os.environ.setdefault("DIFFGZ_CACHE_DIR", str(Path(tempfile.gettempdir()) / f"di
 from diffgz.cache import enable_compilation_cache  # noqa: E402
 
 enable_compilation_cache()
-SHARED = ROOT.parent / "shared"
+from diffgz import data  # noqa: E402
+
+# The course's data, found as everywhere else (diffgz.data); where they are absent, the paths
+# point where they would be and the tests that need them skip (require_shared).
+SHARED = data.shared_dir() or ROOT.parent / "shared"
 HW4 = SHARED / "hw4"
 SCENES = SHARED / "scenes"
 
@@ -52,7 +56,7 @@ def pure_jax():
 
 def require_shared():
     if not (HW4 / "pot4.asc").is_file() or not SCENES.is_dir():
-        pytest.skip(f"course data not found at {SHARED} (../shared beside the project root)")
+        pytest.skip(f"course data not found ({data.where_looked()})")
 
 
 @pytest.fixture
