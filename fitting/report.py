@@ -24,9 +24,9 @@ from pathlib import Path
 import jax
 
 from diffgz import data
+from diffgz.progress import Progress
 
 from .problem import build_problem, synthetic_target
-from .progress import Progress
 from .solvers import SOLVERS, solve
 
 FIT = "ka,kd,ks,spec"

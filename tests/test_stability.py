@@ -1,4 +1,4 @@
-"""The stability suite (fitting.stability): every row is a test, and the behaviour at each
+"""The stability suite (diffgz.gradcheck, run by python -m fitting stability): every row is a test, and the behaviour at each
 discontinuity that the docstrings describe is asserted here."""
 
 from __future__ import annotations
@@ -9,8 +9,9 @@ import numpy as np
 import pytest
 
 import diffgz
+from diffgz import gradcheck
+from diffgz.gradcheck import SIZE, TOLERANCE, Suite, build_scene, cases, passes
 from fitting import stability
-from fitting.stability import SIZE, TOLERANCE, Suite, build_scene, cases, passes
 
 CASES = {c.name: c for c in cases()}
 
@@ -32,8 +33,8 @@ def test_stability_row(suite, name):
     """Finite image and gradients in both precisions and modes; where smooth, the gradient
     within 1e-4 (float64) and 1e-2 (float32) of float64 central differences."""
     for row in rows_of(suite, name):
-        assert row.forward_finite and row.gradient_finite, stability.format_row(row)
-        assert row.error is None or row.error <= TOLERANCE[row.dtype], stability.format_row(row)
+        assert row.forward_finite and row.gradient_finite, gradcheck.format_row(row)
+        assert row.error is None or row.error <= TOLERANCE[row.dtype], gradcheck.format_row(row)
         assert passes(row)
 
 
@@ -65,7 +66,7 @@ def without(index):
 
     def edit(scene):
         p = np.asarray(scene.mesh.positions).copy()
-        p[index] = stability.OFF
+        p[index] = gradcheck.OFF
         return eqx.tree_at(lambda s: s.mesh.positions, scene, jnp.asarray(p, scene.dtype))
 
     return edit

@@ -1,0 +1,92 @@
+"""Soft-mode gradients on the course's teapot against central differences (issue 11, item 3):
+the check the issue asks for, as a table, and the pixels that dominate each error.
+
+    python -m bench.gradcheck_pot4                    # K = 4, the camera, 256 x 256, float64
+    python -m bench.gradcheck_pot4 --K 1 2 4 8 --params all
+
+loss = sum(w * render(scene, "soft", K=K)), w fixed normal weights, float64, sigma 0.5 and
+gamma 0.01 (the defaults). For each parameter the autodiff derivative (one forward-mode
+program) is compared with central differences at steps h (relative: h max(|x|, 1)), with
+the issue's tolerances (1e-2, 1e-3, 1e-4 at h = 1e-4, 1e-5, 1e-6). The per-pixel error of
+the difference quotient tells a jump (an error that grows as h shrinks) from a steep but
+continuous feature (one that vanishes once h is below its width): the three pixels with
+the largest error are listed with the triangles they keep.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+import diffgz
+from bench._common import machine
+from diffgz.data import scene_file
+
+STEPS = ((1e-4, 1e-2), (1e-5, 1e-3), (1e-6, 1e-4))
+# name: (the field, the index perturbed; None for a scalar)
+PARAMS = {
+    "camera.position[0]": (lambda s: s.camera.position, 0),
+    "camera.lookat[1]": (lambda s: s.camera.lookat, 1),
+    "camera.fov": (lambda s: s.camera.fov, None),
+    "matrices[2,0,3]": (lambda s: s.matrices, (2, 0, 3)),
+    "positions[680,0,0]": (lambda s: s.mesh.positions, (680, 0, 0)),
+    "normals[680,0,1]": (lambda s: s.mesh.normals, (680, 0, 1)),
+}
+CAMERA = ["camera.position[0]", "camera.lookat[1]", "camera.fov"]
+
+
+def check(scene, K: int, name: str, weights) -> list[str]:
+    get, index = PARAMS[name]
+
+    def image(t):
+        x = get(scene)
+        x = x + t if index is None else x.at[index].add(t)
+        return diffgz.render(eqx.tree_at(get, scene, x), "soft", K=K)
+
+    t0 = time.perf_counter()
+    _, tangent = jax.jit(lambda t: jax.jvp(image, (t,), (jnp.ones_like(t),)))(jnp.asarray(0.0))
+    tangent = np.asarray(tangent)
+    exact = float(np.sum(weights * tangent))
+    forward = jax.jit(image)
+    x0 = get(scene) if index is None else get(scene)[index]
+    scale = max(abs(float(x0)), 1.0)
+    lines = [f"K={K} {name} = {float(x0):.6g}: autodiff {exact:.8g} ({time.perf_counter() - t0:.0f} s to compile and run)"]
+    for h, tol in STEPS:
+        step = h * scale
+        quotient = np.asarray(forward(jnp.asarray(step)) - forward(jnp.asarray(-step))) / (2 * step)
+        fd = float(np.sum(weights * quotient))
+        rel = abs(fd - exact) / max(abs(exact), 1e-300)
+        per_pixel = np.abs(np.sum(weights * (quotient - tangent), -1))
+        worst = np.argsort(-per_pixel.ravel())[:3]
+        where = ", ".join(f"{divmod(int(i), scene.width)} {per_pixel.ravel()[i]:.3g}" for i in worst)
+        lines.append(f"    h={h:g}: central difference {fd:.8g}, relative error {rel:.2e} "
+                     f"({'ok' if rel <= tol else 'FAIL'} at {tol:g}); largest pixel errors: {where}")  # fmt: skip
+    return lines
+
+
+def main():
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--K", type=int, nargs="+", default=[4])
+    parser.add_argument("--params", default="camera", help="camera, all, or names separated by commas")
+    parser.add_argument("--size", type=int, default=256)
+    args = parser.parse_args()
+    path = scene_file("pot4.cam.p")
+    if path is None:
+        raise SystemExit("the course's data were not found (diffgz.data): this check needs pot4.cam.p")
+    names = {"camera": CAMERA, "all": list(PARAMS)}.get(args.params) or args.params.split(",")
+    jax.config.update("jax_enable_x64", True)
+    scene = diffgz.load_scene(path, dtype=jnp.float64).replace(width=args.size, height=args.size)
+    weights = np.random.default_rng(0).normal(size=(args.size, args.size, 3))
+    print(f"pot4.cam.p, {args.size}x{args.size}, soft, float64; {machine()}")
+    for K in args.K:
+        for name in names:
+            print("\n".join(check(scene, K, name, weights)), flush=True)
+
+
+if __name__ == "__main__":
+    main()
