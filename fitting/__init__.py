@@ -3,7 +3,8 @@
     problem = build_problem(scene, "target.ppm", "ka,kd,ks,spec", "kd=0.3,ks=0.8,spec=5")
     result = solve(problem, "lm")          # result.params, result.stderr, result.table()
 
-``params`` says how constrained fields map to solver variables and how a gauge is fixed;
+``fields`` is the table of fittable fields (scene path, range, unit), ``bijectors`` their
+transforms, ``params`` how they map to solver variables and how a gauge is fixed;
 ``targets`` how images map to colours (the HW4 display's bins); ``solvers`` the solvers;
 ``uncertainty`` the identifiability report and standard errors; ``report`` the error
 against run time. Nothing in diffgz imports this package. The public names are loaded on

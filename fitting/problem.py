@@ -175,23 +175,17 @@ def resolve_mask(mask: str, spec: ParamSpec) -> str:
 
 
 def _init_names(spec: ParamSpec) -> set:
-    names = set(spec.names)
-    if any(n.startswith("light") for n in names):
-        names.add("lights")
-    if any(n.startswith("dir") for n in names):
-        names.add("directions")
-    return names
+    """The --init names that apply: the fields' own, and the groups of per-light fields."""
+    return set(spec.names) | {f.type.group for f in spec.fields if f.type.group}
 
 
 def _expand_init(init: dict, spec: ParamSpec) -> dict:
     out = {}
-    for name in spec.names:
-        if name in init:
-            out[name] = init[name]
-        elif name.startswith("light") and "lights" in init:
-            out[name] = init["lights"]
-        elif name.startswith("dir") and "directions" in init:
-            out[name] = init["directions"]
+    for f in spec.fields:
+        if f.name in init:
+            out[f.name] = init[f.name]
+        elif f.type.group in init:
+            out[f.name] = init[f.type.group]
     return out
 
 

@@ -27,7 +27,8 @@ import numpy as np
 import optimistix as optx
 
 from .errors import FitArgumentError, FitError
-from .params import _q_to_p
+from . import bijectors
+from .params import q_to_p
 from .uncertainty import analyse, at_edge
 
 SOLVERS = ("lm", "gn", "dogleg", "bfgs", "adam")
@@ -328,7 +329,7 @@ def _namer(problem):
 def _field_values(spec, q) -> dict:
     values, i = {}, 0
     for f in spec.fields:
-        values[f.name] = np.asarray(_q_to_p(f, jnp.asarray(q[i : i + f.size])), float)
+        values[f.name] = np.asarray(q_to_p(f, jnp.asarray(q[i : i + f.size])), float)
         i += f.size
     return values
 
@@ -385,8 +386,8 @@ def _fill_params(result: FitResult, q, se, meaningful):
     for f in spec.fields:
         part = jnp.asarray(q[i : i + f.size])
         e = se[i : i + f.size]
-        if f.kind == "direction":  # propagate through the unit vector: G diag(se^2) G^T
-            G = np.asarray(jax.jacfwd(lambda x: _q_to_p(f, x))(part), float)
+        if f.type.bijector is bijectors.DIRECTION:  # through the unit vector: G diag(se^2) G^T
+            G = np.asarray(jax.jacfwd(lambda x: q_to_p(f, x))(part), float)
             e = np.sqrt(np.maximum((G * G) @ (e * e), 0)) if np.all(np.isfinite(e)) else np.full(3, np.nan)
         errors[f.name] = np.where(np.isfinite(e), e, np.nan)
         ok[f.name] = bool(np.all(meaningful[i : i + f.size]))
@@ -404,14 +405,10 @@ def _nan_to_none(tree):
     return None if isinstance(tree, float) and not math.isfinite(tree) else tree
 
 
-# Where extra starts of ``solve_starts`` draw each kind of component from (q units); the
-# others (camera, fov, directions) keep the given start.
-START_RANGES = {"unit": (0.05, 0.95), "colour": (0.05, 1.5), "log": (1.0, 100.0)}
-
-
 def start_points(problem, n: int, seed: int = 0) -> list:
-    """n starting q: the problem's own q0 first, then n - 1 drawn in START_RANGES (spec on a
-    log scale), stratified so that each component's draws cover its range evenly."""
+    """n starting q: the problem's own q0 first, then n - 1 drawn where each field's bijector
+    says (``Bijector.starts``: spec on a log scale; camera, lookat, fov and directions keep
+    q0), stratified so that each component's draws cover its range evenly."""
     rng = np.random.default_rng(seed)
     q0 = np.asarray(problem.q0, float)
     m = n - 1
@@ -422,10 +419,10 @@ def start_points(problem, n: int, seed: int = 0) -> list:
     for k in range(m):
         q, i = q0.copy(), 0
         for f in problem.spec.fields:
-            if f.kind in START_RANGES:
-                lo, hi = START_RANGES[f.kind]
+            if f.type.bijector.starts is not None:
+                lo, hi, log_scale = f.type.bijector.starts
                 t = u[k, i : i + f.size]
-                q[i : i + f.size] = lo * (hi / lo) ** t if f.kind == "log" else lo + t * (hi - lo)
+                q[i : i + f.size] = lo * (hi / lo) ** t if log_scale else lo + t * (hi - lo)
             i += f.size
         points.append(q)
     return points

@@ -92,16 +92,12 @@ def analyse(problem, q) -> tuple[dict, np.ndarray, np.ndarray]:
 
 
 def at_edge(spec, q) -> np.ndarray:
-    """Per component of q: at the edge of its range (a coefficient within 1e-4 of 0 or 1,
-    a colour below 1e-4)."""
+    """Per component of q: at the edge of its range (``Bijector.at_edge``: a coefficient
+    within 1e-4 of 0 or 1, a colour below 1e-4)."""
     out, i = [], 0
     for f in spec.fields:
         part = q[i : i + f.size]
-        if f.kind == "unit":
-            out += list((part < 1e-4) | (part > 1 - 1e-4))
-        elif f.kind == "colour":
-            out += list(part < 1e-4)
-        else:
-            out += [False] * f.size
+        edge = f.type.bijector.at_edge
+        out += list(edge(part)) if edge is not None else [False] * f.size
         i += f.size
     return np.asarray(out, bool)

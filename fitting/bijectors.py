@@ -1,0 +1,78 @@
+"""How a constrained scene value q maps to an unconstrained solver variable u, one bijector a
+kind of field (``fields.FIELDS`` names the kind of each).
+
+    kind       q from u               range of q
+    unit       sigmoid(u)             [0, 1]
+    colour     softplus(u)            >= 0
+    log        exp(u)                 > 0
+    fov        180 sigmoid(u)         (0, 180) degrees
+    free       u                      any
+    direction  u                      two angles (theta from +z, phi about z, radians); the
+                                      scene's value is their unit vector
+
+An init on the boundary of its range (kd = 0, a colour of 0) starts just inside it
+(``EDGE``), where the transform's slope is small but not zero; outside it is an error.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Callable
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+EDGE = 1e-3  # how far inside [0, 1] (or above 0) a boundary init starts
+AT_EDGE = 1e-4  # a fitted value this close to a bound is at the edge of its range
+
+
+def _logit(q):
+    return np.log(q) - np.log1p(-q)
+
+
+@dataclasses.dataclass(frozen=True)
+class Bijector:
+    """q = to_q(u) (traceable) and u = to_u(q) (numpy); ``inside`` says whether q is in the
+    range (None: always), ``range`` how the error message names it; ``at_edge`` marks the
+    components at the edge of the range; ``starts`` is where extra starts of a multi-start
+    fit draw q from ((low, high, on a log scale), None: they keep the given start)."""
+
+    name: str
+    to_q: Callable
+    to_u: Callable
+    inside: Callable | None = None
+    range: str = ""
+    at_edge: Callable | None = None
+    starts: tuple | None = None
+
+
+UNIT = Bijector("unit", jax.nn.sigmoid, lambda q: _logit(np.clip(q, EDGE, 1 - EDGE)),
+                lambda q: (q >= 0) & (q <= 1), "[0, 1]",
+                lambda q: (q < AT_EDGE) | (q > 1 - AT_EDGE), (0.05, 0.95, False))  # fmt: skip
+COLOUR = Bijector("colour", jax.nn.softplus, lambda q: (lambda c: c + np.log(-np.expm1(-c)))(np.maximum(q, EDGE)),
+                  lambda q: q >= 0, "(colours are >= 0)", lambda q: q < AT_EDGE, (0.05, 1.5, False))  # fmt: skip
+LOG = Bijector("log", jnp.exp, np.log, lambda q: q > 0, "(spec > 0: it is fitted on a log scale)",
+               starts=(1.0, 100.0, True))  # fmt: skip
+FOV = Bijector("fov", lambda u: 180 * jax.nn.sigmoid(u), lambda q: _logit(q / 180),
+               lambda q: (q > 0) & (q < 180), "(0, 180) degrees")  # fmt: skip
+FREE = Bijector("free", lambda u: u, lambda q: q)
+DIRECTION = Bijector("direction", lambda u: u, lambda q: q)
+
+
+def direction_to_angles(v: np.ndarray, label: str) -> np.ndarray:
+    """A direction (3 numbers, not all 0) to its angles (theta, phi)."""
+    from .errors import FitError
+
+    v = np.broadcast_to(v, (3,)) if v.size == 1 else v
+    if v.size != 3 or not np.linalg.norm(v) > 0:
+        raise FitError(f"{label}: a direction needs 3 numbers, not all 0")
+    v = v / np.linalg.norm(v)
+    return np.asarray([math.acos(max(-1.0, min(1.0, v[2]))), math.atan2(v[1], v[0])])
+
+
+def angles_to_direction(q):
+    """The unit vector of angles (theta, phi) (traceable)."""
+    theta, phi = q[0], q[1]
+    return jnp.stack([jnp.sin(theta) * jnp.cos(phi), jnp.sin(theta) * jnp.sin(phi), jnp.cos(theta)])

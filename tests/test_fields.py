@@ -1,0 +1,67 @@
+"""fitting.fields: one table of the fittable fields, from which --fit names, --init values,
+reading and setting the scene and the result's nesting are derived."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from diffgz.presets import default_scene
+from fitting.errors import FitError
+from fitting.fields import FIELDS, field, names_help
+from fitting.params import make_spec
+
+
+@pytest.fixture(scope="module")
+def scene():
+    return default_scene(16, 16)
+
+
+def every_field_name(scene):
+    L = scene.lights.color.shape[0]
+    return [f"{t.name}{i}" for t in FIELDS if t.per_light for i in range(L)] + [t.name for t in FIELDS if not t.per_light]
+
+
+def test_every_field_reads_sets_and_nests_at_its_scene_path(scene):
+    L = scene.lights.color.shape[0]
+    for name in every_field_name(scene):
+        f = field(name)
+        value = f.value(scene)
+        new = value + 0.25  # inside every range from the default scene's values
+        moved = f.set(scene, jnp.asarray(new))
+        assert np.allclose(field(name).value(moved), new, atol=1e-6), name
+        for other in every_field_name(scene):  # and nothing else changes
+            if other != name:
+                assert np.array_equal(field(other).value(moved), field(other).value(scene)), (name, other)
+        nested = {}
+        f.nest(nested, "v", L)
+        head, _, tail = f.label.replace(f"[{f.index}]", "").partition(".")
+        got = nested[head][f.index] if f.index is not None else nested[head]
+        assert (got[tail] if tail else got) == "v", (name, nested)
+
+
+def test_q_u_and_the_scene_round_trip_through_every_bijector(scene):
+    names = every_field_name(scene)
+    spec = make_spec(names, scene, gauge="report", mode="soft")
+    assert spec.names == names and spec.size == sum(field(n).size for n in names)
+    q = spec.q_of_scene(scene)
+    q_back = np.asarray(spec.q_of_u(jnp.asarray(spec.u_of_q(q))))
+    assert np.allclose(q_back, q, rtol=1e-5, atol=1e-5)
+    applied = spec.apply(scene, jnp.asarray(q))
+    for name in names:
+        assert np.allclose(field(name).value(applied), field(name).value(scene), atol=1e-6), name
+    # Traceable: the gradient reaches q through the field's path, and only there.
+    g = np.asarray(jax.grad(lambda q: jnp.sum(spec.apply(scene, q).camera.lookat))(jnp.asarray(q)))
+    lookat = spec.components.index("lookat[x]")
+    assert np.all(g[lookat : lookat + 3] == 1) and np.count_nonzero(g) == 3
+
+
+def test_lookat_is_a_row_of_the_table_and_moves_geometry(scene):
+    assert "lookat" in names_help()
+    spec = make_spec(["lookat"], scene, mode="soft")
+    assert spec.components == ["lookat[x]", "lookat[y]", "lookat[z]"] and spec.moves_geometry()
+    assert spec.nested({"lookat": np.ones(3)}, 2) == {"camera": {"lookat": [1.0, 1.0, 1.0]}}
+    with pytest.raises(FitError, match="moves edges: use --mode soft"):
+        make_spec(["lookat"], scene, mode="hard")
