@@ -1,4 +1,5 @@
-"""Application4's scene (SPEC.md, "The application scene") and the built-in default scene.
+"""Scenes the package makes itself: Application4's (SPEC.md, "The application scene", from the
+constants in ``course.app4``), the built-in default scene and the peers' benchmark sphere.
 
 The default scene is a torus the package generates itself, under Application4's camera,
 matrices, lights and material, so that ``diffgz render`` works with no file at all.
@@ -9,28 +10,15 @@ from __future__ import annotations
 import jax.numpy as jnp
 import numpy as np
 
-from .scene import Camera, Lights, Mesh, Scene, material
-
-# Application4.cpp, the "#if 1" camera block.
-APP4_CAMERA = {
-    "position": (13.2, -8.7, -14.8),
-    "lookat": (0.8, 0.7, 4.5),
-    "worldup": (-0.2, 1.0, 0.0),
-    "fov": 53.7,
-}
-# Pushed in this order: scale (with its translation), rotateY, rotateX. Rows as written.
-APP4_SCALE = ((3.25, 0, 0, 0), (0, 3.25, 0, -3.25), (0, 0, 3.25, 3.5), (0, 0, 0, 1))
-APP4_ROTATE_Y = ((0.866, 0, -0.5, 0), (0, 1, 0, 0), (0.5, 0, 0.866, 0), (0, 0, 0, 1))
-APP4_ROTATE_X = ((1, 0, 0, 0), (0, 0.7071, 0.7071, 0), (0, -0.7071, 0.7071, 0), (0, 0, 0, 1))
-APP4_MATRICES = (APP4_SCALE, APP4_ROTATE_Y, APP4_ROTATE_X)
-APP4_LIGHTS = (
-    ((-0.7071, 0.7071, 0.0), (0.5, 0.5, 0.9)),
-    ((0.0, -0.7071, -0.7071), (0.9, 0.2, 0.3)),
-    ((0.7071, 0.0, -0.7071), (0.2, 0.7, 0.3)),
+from .course.app4 import (
+    APP4_AMBIENT,
+    APP4_BACKGROUND,
+    APP4_CAMERA,
+    APP4_LIGHTS,
+    APP4_MATERIAL,
+    APP4_MATRICES,
 )
-APP4_AMBIENT = (0.3, 0.3, 0.3)
-APP4_MATERIAL = {"ka": (0.1,) * 3, "kd": (0.7,) * 3, "ks": (0.3,) * 3, "spec": 32.0}
-APP4_BACKGROUND = (2048, 1792, 1536)
+from .scene import Camera, Lights, Mesh, Scene, material
 
 
 def torus(major=2.0, minor=0.8, n_major=48, n_minor=24, center=(0.0, 1.5, 0.0)):

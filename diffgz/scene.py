@@ -33,6 +33,7 @@ import numpy as np
 from jaxtyping import Array, Float
 
 from . import camera as cam
+from .course.app4 import application4_flat_colors
 from .errors import InputFileError, SceneError
 from .defaults import INTERP_MODES
 from .meshes import MESH_SUFFIXES, load_mesh, mesh_from_arrays
@@ -135,17 +136,6 @@ def default_camera(dtype=jnp.float32) -> Camera:
         worldup=jnp.asarray(cam.DEFAULT_WORLDUP, dtype),
         fov=jnp.asarray(cam.DEFAULT_FOV, dtype),
     )
-
-
-def application4_flat_colors(model_normals) -> np.ndarray:
-    """Application4's ``shade()``: the GZ_RGB_COLOR it sends before each triangle.
-
-    coef = |(0.707, 0.5, 0.5) . N0| clamped to <= 1, colour = coef (0.95, 0.65, 0.88),
-    N0 the first vertex's model-space normal.
-    """
-    n0 = np.asarray(model_normals, np.float32)[:, 0, :]
-    coef = np.minimum(np.abs(n0 @ np.array([0.707, 0.5, 0.5], np.float32)), 1)
-    return coef[:, None] * np.array([0.95, 0.65, 0.88], np.float32)
 
 
 # ---------------------------------------------------------------------------- validation

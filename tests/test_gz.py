@@ -6,10 +6,9 @@ import numpy as np
 import pytest
 
 from conftest import HW4, SCENES, require_shared
-from diffgz import gz
 from diffgz.cli import main as cli_main
+from diffgz.course import application4, gz
 from diffgz.errors import GzError
-from diffgz.examples import application4
 
 
 @pytest.mark.slow

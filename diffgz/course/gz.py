@@ -1,7 +1,7 @@
 """The course's Gz API (Gz.h, rend.h, disp.h at HW4), as a thin layer over the diffgz core.
 
 Calls keep the course's names, tokens and argument order, so an application reads as in
-C (``examples/application4.py`` replays Application4 line for line). Python differences:
+C (``course/application4.py`` replays Application4 line for line). Python differences:
 calls return GZ_SUCCESS or raise :class:`GzError` (with the reason) instead of returning
 GZ_FAILURE; ``GzNew*`` return the new object instead of filling a pointer.
 
@@ -20,11 +20,11 @@ from typing import Any, NamedTuple
 import jax.numpy as jnp
 import numpy as np
 
-from .images import ppm_bytes
-from .errors import GzError
-from .pipeline import display as to_display
-from .pipeline import render
-from .scene import (
+from ..images import ppm_bytes
+from ..errors import GzError
+from ..pipeline import display as to_display
+from ..pipeline import render
+from ..scene import (
     CAMERA_MATRICES,
     DEFAULT_BACKGROUND,
     DEFAULT_MATERIAL,

@@ -1,6 +1,6 @@
 """Application4.cpp (CSCI 580 HW4), replayed line for line through diffgz's Gz API.
 
-    python -m diffgz.examples.application4 --asc ../shared/hw4/pot4.asc -o output.ppm
+    python -m diffgz.course.application4 --asc ../shared/hw4/pot4.asc -o output.ppm
 
 ``--interp color`` is the ``#if 0`` branch (Gouraud); ``--default-camera`` skips the
 ``#if 1`` camera block, as for the course's pot4.g/p.ppm references.
@@ -15,7 +15,7 @@ import numpy as np
 
 from diffgz.asc import read_asc
 from diffgz.errors import DiffgzError
-from diffgz.gz import (
+from diffgz.course.gz import (
     GZ_AMBIENT_COEFFICIENT,
     GZ_AMBIENT_LIGHT,
     GZ_COLOR,
@@ -48,8 +48,7 @@ from diffgz.gz import (
     GzPutCamera,
     GzPutTriangle,
 )
-from diffgz.presets import APP4_CAMERA, APP4_ROTATE_X, APP4_ROTATE_Y, APP4_SCALE
-from diffgz.scene import application4_flat_colors
+from diffgz.course.app4 import APP4_CAMERA, APP4_ROTATE_X, APP4_ROTATE_Y, APP4_SCALE, application4_flat_colors
 
 INTERP = {"flat": GZ_FLAT, "color": GZ_COLOR, "normals": GZ_NORMALS}
 
@@ -158,7 +157,7 @@ class Application4:
 
 
 def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m diffgz.examples.application4", description=__doc__.split("\n")[0])
+    parser = argparse.ArgumentParser(prog="python -m diffgz.course.application4", description=__doc__.split("\n")[0])
     parser.add_argument("--asc", required=True, help="the model, e.g. ../shared/hw4/pot4.asc")
     parser.add_argument("-o", "--output", default="output.ppm", help="PPM to write (default output.ppm)")
     parser.add_argument("--interp", choices=sorted(INTERP), default="normals")
