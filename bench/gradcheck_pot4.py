@@ -55,7 +55,8 @@ def check(scene, K: int, name: str, weights) -> list[str]:
     forward = jax.jit(image)
     x0 = get(scene) if index is None else get(scene)[index]
     scale = max(abs(float(x0)), 1.0)
-    lines = [f"K={K} {name} = {float(x0):.6g}: autodiff {exact:.8g} ({time.perf_counter() - t0:.0f} s to compile and run)"]
+    took = time.perf_counter() - t0
+    lines = [f"K={K} {name} = {float(x0):.6g}: autodiff {exact:.8g} ({took:.0f} s with compiling)"]
     for h, tol in STEPS:
         step = h * scale
         quotient = np.asarray(forward(jnp.asarray(step)) - forward(jnp.asarray(-step))) / (2 * step)
@@ -63,21 +64,22 @@ def check(scene, K: int, name: str, weights) -> list[str]:
         rel = abs(fd - exact) / max(abs(exact), 1e-300)
         per_pixel = np.abs(np.sum(weights * (quotient - tangent), -1))
         worst = np.argsort(-per_pixel.ravel())[:3]
-        where = ", ".join(f"{divmod(int(i), scene.width)} {per_pixel.ravel()[i]:.3g}" for i in worst)
+        where = ", ".join(f"{divmod(int(i), scene.width)} {per_pixel.flat[i]:.3g}" for i in worst)
+        verdict = "ok" if rel <= tol else "FAIL"
         lines.append(f"    h={h:g}: central difference {fd:.8g}, relative error {rel:.2e} "
-                     f"({'ok' if rel <= tol else 'FAIL'} at {tol:g}); largest pixel errors: {where}")  # fmt: skip
+                     f"({verdict} at {tol:g}); largest pixel errors: {where}")
     return lines
 
 
 def main():
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--K", type=int, nargs="+", default=[4])
-    parser.add_argument("--params", default="camera", help="camera, all, or names separated by commas")
+    parser.add_argument("--params", default="camera", help="camera, all, or names, comma-separated")
     parser.add_argument("--size", type=int, default=256)
     args = parser.parse_args()
     path = scene_file("pot4.cam.p")
     if path is None:
-        raise SystemExit("the course's data were not found (diffgz.data): this check needs pot4.cam.p")
+        raise SystemExit("the course's data were not found (diffgz.data): this needs pot4.cam.p")
     names = {"camera": CAMERA, "all": list(PARAMS)}.get(args.params) or args.params.split(",")
     jax.config.update("jax_enable_x64", True)
     scene = diffgz.load_scene(path, dtype=jnp.float64).replace(width=args.size, height=args.size)

@@ -39,7 +39,8 @@ def where_looked() -> str:
     """Where ``shared_dir`` looks, for a message that says why the data were not found."""
     if os.environ.get(ENV):
         return f"${ENV} = {os.environ[ENV]}"
-    return f"../shared beside {Path.cwd()} or a folder above it, or beside {Path(__file__).resolve().parents[1]}"
+    checkout = Path(__file__).resolve().parents[1]
+    return f"../shared beside {Path.cwd()} or a folder above it, or beside {checkout}"
 
 
 def course_file(*parts: str) -> Path | None:

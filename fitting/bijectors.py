@@ -32,6 +32,10 @@ def _logit(q):
     return np.log(q) - np.log1p(-q)
 
 
+def _softplus_inverse(q):
+    return q + np.log(-np.expm1(-q))
+
+
 @dataclasses.dataclass(frozen=True)
 class Bijector:
     """q = to_q(u) (traceable) and u = to_u(q) (numpy); ``inside`` says whether q is in the
@@ -51,8 +55,8 @@ class Bijector:
 UNIT = Bijector("unit", jax.nn.sigmoid, lambda q: _logit(np.clip(q, EDGE, 1 - EDGE)),
                 lambda q: (q >= 0) & (q <= 1), "[0, 1]",
                 lambda q: (q < AT_EDGE) | (q > 1 - AT_EDGE), (0.05, 0.95, False))  # fmt: skip
-COLOUR = Bijector("colour", jax.nn.softplus, lambda q: (lambda c: c + np.log(-np.expm1(-c)))(np.maximum(q, EDGE)),
-                  lambda q: q >= 0, "(colours are >= 0)", lambda q: q < AT_EDGE, (0.05, 1.5, False))  # fmt: skip
+COLOUR = Bijector("colour", jax.nn.softplus, lambda q: _softplus_inverse(np.maximum(q, EDGE)),
+                  lambda q: q >= 0, "(colours are >= 0)", lambda q: q < AT_EDGE, (0.05, 1.5, False))
 LOG = Bijector("log", jnp.exp, np.log, lambda q: q > 0, "(spec > 0: it is fitted on a log scale)",
                starts=(1.0, 100.0, True))  # fmt: skip
 FOV = Bijector("fov", lambda u: 180 * jax.nn.sigmoid(u), lambda q: _logit(q / 180),

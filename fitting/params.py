@@ -37,7 +37,8 @@ def expand_names(names, n_lights: int) -> list[str]:
         if not name:
             continue
         group = next((t for t in FIELDS if t.per_light and name == t.group), None)
-        indexed = next((t for t in FIELDS if t.per_light and re.fullmatch(rf"{t.name}\d+", name)), None)
+        indexed = next((t for t in FIELDS if t.per_light and re.fullmatch(rf"{t.name}\d+", name)),
+                       None)  # fmt: skip
         if group is not None:
             if n_lights == 0:
                 raise FitArgumentError(f"--fit {name}: the scene has no directional light")
@@ -142,11 +143,13 @@ class ParamSpec:
         return out
 
     def q_of_u(self, u):
-        return jnp.concatenate([f.type.bijector.to_q(part) for f, part in zip(self.fields, self._split(u).values())])
+        parts = zip(self.fields, self._split(u).values())
+        return jnp.concatenate([f.type.bijector.to_q(part) for f, part in parts])
 
     def u_of_q(self, q) -> np.ndarray:
         q = np.asarray(q, float)
-        return np.concatenate([f.type.bijector.to_u(part) for f, part in zip(self.fields, self._split(q).values())])
+        parts = zip(self.fields, self._split(q).values())
+        return np.concatenate([f.type.bijector.to_u(part) for f, part in parts])
 
     def p_of_q(self, q) -> dict:
         """{field name: scene value} from q (jnp; traceable)."""

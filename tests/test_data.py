@@ -22,7 +22,7 @@ def test_the_course_data_are_found_from_the_project_and_from_a_notebook_folder(m
     assert scene.mesh.positions.shape == (896, 3, 3) and name.startswith("teapot (pot4.cam.p, 896")
 
 
-def test_the_environment_variable_decides_and_an_empty_folder_means_the_torus(monkeypatch, tmp_path):
+def test_the_environment_variable_decides_and_an_empty_one_means_the_torus(monkeypatch, tmp_path):
     monkeypatch.setenv(data.ENV, str(tmp_path))
     assert data.shared_dir() is None and data.scene_file(data.TEAPOT) is None
     assert str(tmp_path) in data.where_looked()
@@ -35,7 +35,7 @@ def test_the_environment_variable_decides_and_an_empty_folder_means_the_torus(mo
 
 
 @pytest.mark.parametrize("missing", ["hw4/pot4.asc", "scenes"])
-def test_a_folder_without_the_models_or_the_scenes_is_not_the_course_data(monkeypatch, tmp_path, missing):
+def test_a_folder_without_the_models_or_the_scenes_is_not_it(monkeypatch, tmp_path, missing):
     (tmp_path / "shared" / "hw4").mkdir(parents=True)
     (tmp_path / "shared" / "scenes").mkdir()
     (tmp_path / "shared" / "hw4" / "pot4.asc").write_text("")

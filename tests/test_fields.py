@@ -21,7 +21,8 @@ def scene():
 
 def every_field_name(scene):
     L = scene.lights.color.shape[0]
-    return [f"{t.name}{i}" for t in FIELDS if t.per_light for i in range(L)] + [t.name for t in FIELDS if not t.per_light]
+    per_light = [f"{t.name}{i}" for t in FIELDS if t.per_light for i in range(L)]
+    return per_light + [t.name for t in FIELDS if not t.per_light]
 
 
 def test_every_field_reads_sets_and_nests_at_its_scene_path(scene):
@@ -34,7 +35,8 @@ def test_every_field_reads_sets_and_nests_at_its_scene_path(scene):
         assert np.allclose(field(name).value(moved), new, atol=1e-6), name
         for other in every_field_name(scene):  # and nothing else changes
             if other != name:
-                assert np.array_equal(field(other).value(moved), field(other).value(scene)), (name, other)
+                unchanged = np.array_equal(field(other).value(moved), field(other).value(scene))
+                assert unchanged, (name, other)
         nested = {}
         f.nest(nested, "v", L)
         head, _, tail = f.label.replace(f"[{f.index}]", "").partition(".")
