@@ -6,3 +6,4 @@ MODES = ("hard", "soft")
 DEFAULT_SIGMA = 0.5  # soft mode: coverage blur, pixels
 DEFAULT_GAMMA = 0.01  # soft mode: depth temperature, of the scene's depth range
 DEFAULT_K = 4  # soft mode: candidates kept per pixel
+DEFAULT_BACKGROUND = (2048, 1792, 1536)  # 12-bit RGB: the course's references' background

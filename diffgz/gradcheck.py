@@ -28,6 +28,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import pipeline
+from .defaults import DEFAULT_BACKGROUND
 from .progress import Progress
 from .scene import Camera, Lights, Material, Mesh, Scene
 
@@ -207,7 +208,7 @@ def build_scene(case: Case, dtype) -> Scene:
         lights=Lights(f(case.light_dir), f(case.light_color)),
         ambient=f([0.2, 0.2, 0.2]),
         material=Material(f([m["ka"]] * 3), f([m["kd"]] * 3), f([m["ks"]] * 3), f(m["spec"])),
-        width=SIZE, height=SIZE, interp="normals", background=(2048, 1792, 1536),
+        width=SIZE, height=SIZE, interp="normals", background=DEFAULT_BACKGROUND,
     )  # fmt: skip
 
 

@@ -85,8 +85,8 @@ def materialized(values):
 
     XLA on the CPU fuses the elementwise work that produces an array into each gather or
     scatter that reads it, so that work is redone for every read: the lighting of T x 3
-    vertices for every pixel (Gouraud at 1024^2: 32 ms instead of 1.7 ms), the soft
-    coverage of every fragment in every selection round (70 ms instead of 5). An
+    vertices for every pixel (Gouraud at 1024^2 ran about 20 times slower), the soft
+    coverage of every fragment in every selection round (about 14 times slower). An
     optimization_barrier does not stop it; a conditional does. The predicate is false only
     when the first floating value is NaN, and then every floating result is NaN; with no
     floating leaf, when the first integer is -1 (which XLA cannot fold away), and then the
@@ -111,8 +111,8 @@ def materialized_gradient(values):
 
     The counterpart of ``materialized`` for gradients: XLA on the CPU would fuse the whole
     backward pass of what reads ``values`` into each of the fusions that produce their
-    cotangents, and redo it in every one (soft fragments' vertex gradient: six times, 12 ms
-    instead of 7 at 256 x 256). The values themselves stay free to fuse. A custom JVP, so
+    cotangents, and redo it in every one (soft fragments' vertex gradient: six times, and
+    1.7 times as long at 256 x 256). The values themselves stay free to fuse. A custom JVP, so
     that forward mode (LM's Jacobians) works too; the tangents pass through a conditional,
     whose predicate is false only when the first floating value is NaN (then they are 0).
     """

@@ -35,14 +35,13 @@ from jaxtyping import Array, Float
 from . import camera as cam
 from .course.app4 import application4_flat_colors
 from .errors import InputFileError, SceneError
-from .defaults import INTERP_MODES
+from .defaults import DEFAULT_BACKGROUND, INTERP_MODES
 from .meshes import MESH_SUFFIXES, load_mesh, mesh_from_arrays
 
 MAX_RES = 1024  # MAXXRES = MAXYRES
 MAX_LIGHTS = 10
 MATLEVELS = 100  # the matrix stack, the 3 camera matrices included
 CAMERA_MATRICES = 3  # Xsp, Xpi, Xiw
-DEFAULT_BACKGROUND = (2048, 1792, 1536)
 DEFAULT_MATERIAL = {"ka": (0.1,) * 3, "kd": (0.7, 0.6, 0.5), "ks": (0.2, 0.3, 0.4), "spec": 32.0}
 
 

@@ -21,6 +21,7 @@ from diffgz.cache import enable_compilation_cache  # noqa: E402
 
 enable_compilation_cache()
 from diffgz import data  # noqa: E402
+from diffgz.defaults import DEFAULT_BACKGROUND  # noqa: E402
 
 # The course's data, found as everywhere else (diffgz.data); where they are absent, the paths
 # point where they would be and the tests that need them skip (require_shared).
@@ -91,5 +92,5 @@ def triangle_scene(positions, normals=None, *, width=16, height=16, interp="norm
         width=width,
         height=height,
         interp=interp,
-        background=(2048, 1792, 1536),
+        background=DEFAULT_BACKGROUND,
     )

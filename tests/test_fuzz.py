@@ -19,6 +19,7 @@ from hypothesis import HealthCheck, given, note, settings  # noqa: E402
 from hypothesis import strategies as st  # noqa: E402
 
 import diffgz  # noqa: E402
+from diffgz.defaults import DEFAULT_BACKGROUND  # noqa: E402
 from diffgz.scene import Camera, Lights, Material, Mesh, Scene  # noqa: E402
 
 T, SIZE, L = 6, 12, 2
@@ -59,7 +60,7 @@ def make_scene(seed, degenerate, zero_normal, zero_light, spec, fov, distance):
         lights=Lights(f32(direction), f32(rng.uniform(0, 10, (L, 3)))),
         ambient=f32(rng.uniform(0, 1, 3)),
         material=Material(f32(rng.uniform(0, 1, 3)), f32(rng.uniform(0, 1, 3)), f32(rng.uniform(0, 1, 3)), f32(spec)),
-        width=SIZE, height=SIZE, interp="normals", background=(2048, 1792, 1536),
+        width=SIZE, height=SIZE, interp="normals", background=DEFAULT_BACKGROUND,
     )  # fmt: skip
 
 

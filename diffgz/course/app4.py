@@ -8,6 +8,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..defaults import DEFAULT_BACKGROUND
+
 # Application4.cpp, the "#if 1" camera block.
 APP4_CAMERA = {
     "position": (13.2, -8.7, -14.8),
@@ -27,7 +29,7 @@ APP4_LIGHTS = (
 )
 APP4_AMBIENT = (0.3, 0.3, 0.3)
 APP4_MATERIAL = {"ka": (0.1,) * 3, "kd": (0.7,) * 3, "ks": (0.3,) * 3, "spec": 32.0}
-APP4_BACKGROUND = (2048, 1792, 1536)
+APP4_BACKGROUND = DEFAULT_BACKGROUND  # Application4 clears the display to it
 
 
 def application4_flat_colors(model_normals) -> np.ndarray:
