@@ -23,15 +23,16 @@ def _holds_course_data(folder: Path) -> bool:
 
 
 def shared_dir() -> Path | None:
-    """The course's ``shared`` folder, or None where none is found (see the module)."""
+    """The course's ``shared`` folder (links resolved, so that one folder reached two ways is
+    one path), or None where none is found (see the module)."""
     if os.environ.get(ENV):
-        folder = Path(os.environ[ENV]).expanduser()
+        folder = Path(os.environ[ENV]).expanduser().resolve()
         return folder if _holds_course_data(folder) else None
     here = Path.cwd().resolve()
     checkout = Path(__file__).resolve().parents[1]
     for base in (here, *here.parents, checkout.parent):
         if _holds_course_data(base / "shared"):
-            return base / "shared"
+            return (base / "shared").resolve()
     return None
 
 

@@ -13,9 +13,9 @@ def test_the_course_data_are_found_from_the_project_and_from_a_notebook_folder(m
     monkeypatch.delenv(data.ENV, raising=False)
     for cwd in (ROOT, ROOT / "notebooks", SHARED / "hw4"):
         monkeypatch.chdir(cwd)
-        assert data.shared_dir() == SHARED, cwd
-    assert data.scene_file(data.TEAPOT) == SHARED / "scenes" / "pot4.cam.p.json"
-    assert data.course_file("hw4", "pot4.cam.p.ppm") == SHARED / "hw4" / "pot4.cam.p.ppm"
+        assert data.shared_dir() == SHARED.resolve(), cwd
+    assert data.scene_file(data.TEAPOT) == SHARED.resolve() / "scenes" / "pot4.cam.p.json"
+    assert data.course_file("hw4", "pot4.cam.p.ppm") == SHARED.resolve() / "hw4" / "pot4.cam.p.ppm"
     assert data.course_file("hw4", "no-such-file.ppm") is None
     scene, name = data.teapot_or_torus(64, "color")
     assert (scene.width, scene.height, scene.interp) == (64, 64, "color")
@@ -31,7 +31,7 @@ def test_the_environment_variable_decides_and_an_empty_one_means_the_torus(monke
     assert scene.mesh.positions.shape == (2304, 3, 3) and name.startswith("built-in torus")
     if (SHARED / "hw4" / "pot4.asc").is_file():
         monkeypatch.setenv(data.ENV, str(SHARED))
-        assert data.shared_dir() == SHARED
+        assert data.shared_dir() == SHARED.resolve()
 
 
 @pytest.mark.parametrize("missing", ["hw4/pot4.asc", "scenes"])
