@@ -42,13 +42,6 @@ def timed_side_by_side(calls, repeats=20):
     return [(f, float(np.median(t))) for f, t in zip(first, times)]
 
 
-def teapot_scene(interp="normals", size=256):
-    """pot4.cam.p from the course's data, resized; the built-in torus where they are absent."""
-    from diffgz.data import teapot_or_torus
-
-    return teapot_or_torus(size, interp)
-
-
 def parse_repeats(doc: str, quick_help: str) -> tuple[int, bool]:
     """(repeats, quick) from the command line: --quick for 5 rounds instead of 20."""
     import argparse

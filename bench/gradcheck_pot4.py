@@ -10,7 +10,7 @@ program) is compared with central differences at steps h (relative: h max(|x|, 1
 the issue's tolerances (1e-2, 1e-3, 1e-4 at h = 1e-4, 1e-5, 1e-6). The per-pixel error of
 the difference quotient tells a jump (an error that grows as h shrinks) from a steep but
 continuous feature (one that vanishes once h is below its width): the three pixels with
-the largest error are listed with the triangles they keep.
+the largest error are listed (row, column) with their error.
 """
 
 from __future__ import annotations
@@ -25,7 +25,7 @@ import numpy as np
 
 import diffgz
 from bench._common import machine
-from diffgz.data import scene_file
+from diffgz.data import TEAPOT, scene_file
 
 STEPS = ((1e-4, 1e-2), (1e-5, 1e-3), (1e-6, 1e-4))
 # name: (the field, the index perturbed; None for a scalar)
@@ -77,7 +77,7 @@ def main():
     parser.add_argument("--params", default="camera", help="camera, all, or names, comma-separated")
     parser.add_argument("--size", type=int, default=256)
     args = parser.parse_args()
-    path = scene_file("pot4.cam.p")
+    path = scene_file(TEAPOT)
     if path is None:
         raise SystemExit("the course's data were not found (diffgz.data): this needs pot4.cam.p")
     names = {"camera": CAMERA, "all": list(PARAMS)}.get(args.params) or args.params.split(",")

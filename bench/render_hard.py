@@ -9,7 +9,8 @@ of (triangle, tile) pairs it visits and "chunk" the static number it visits per 
 from __future__ import annotations
 
 import diffgz
-from bench._common import machine, teapot_scene, timed
+from bench._common import machine, timed
+from diffgz.data import teapot_or_torus
 from diffgz.raster import chunk_size, count_pairs
 from diffgz.pipeline import screen_space
 
@@ -19,7 +20,7 @@ def main():
     rows = []
     for size in (256, 512, 1024):
         for interp in ("normals", "color", "flat"):
-            scene, name = teapot_scene(interp, size)
+            scene, name = teapot_or_torus(size, interp)
             pairs = int(count_pairs(*screen_space(scene), size, size))
             chunk = chunk_size(scene.mesh.positions.shape[0], size, size)
             compile_s, warm_s = timed(diffgz.render, scene)

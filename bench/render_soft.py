@@ -22,7 +22,8 @@ import jax.numpy as jnp
 import numpy as np
 
 import diffgz
-from bench._common import machine, parse_repeats, teapot_scene, timed, timed_side_by_side
+from bench._common import machine, parse_repeats, timed, timed_side_by_side
+from diffgz.data import teapot_or_torus
 from diffgz.scene import material
 
 SIGMA, GAMMA, K = 0.5, 0.01, 4
@@ -47,7 +48,7 @@ def with_shading(s, p):
 
 
 def cost_table(size, repeats):
-    scene, name = teapot_scene("normals", size)
+    scene, name = teapot_or_torus(size, "normals")
     no_spec = eqx.tree_at(lambda s: s.material, scene, material(scene.material.ka, scene.material.kd, [0, 0, 0], 32.0))
     soft = dict(sigma=SIGMA, gamma=GAMMA, K=K)
 
@@ -95,7 +96,7 @@ def cost_table(size, repeats):
 
 def error_table(repeats):
     """Soft-versus-hard error and time of render() over sigma (K = 4) and K (sigma = 0.5)."""
-    scene, _ = teapot_scene("normals", 256)
+    scene, _ = teapot_or_torus(256, "normals")
     hard = np.asarray(diffgz.render(scene))
     rows = []
     for sigma, k in [(s, K) for s in (2.0, 1.0, 0.5, 0.2, 0.1, 0.03, 0.01)] + [(SIGMA, k) for k in (1, 2, 8)]:
@@ -114,7 +115,7 @@ def k_table(repeats):
     """First-call (compiling; the bench scripts leave the persistent cache off) and warm
     times of soft render() and of its material gradient over K at 256x256: up to
     soft.UNROLLED_UP_TO the pairwise depth test is written out, above it is a loop."""
-    scene, _ = teapot_scene("normals", 256)
+    scene, _ = teapot_or_torus(256, "normals")
     rows = []
     for k in (4, 16, 64):
 

@@ -17,8 +17,9 @@ import jax
 import jax.numpy as jnp
 
 import diffgz
-from bench._common import machine, parse_repeats, teapot_scene, timed_side_by_side
+from bench._common import machine, parse_repeats, timed_side_by_side
 from diffgz import pipeline
+from diffgz.data import teapot_or_torus
 
 
 def programs(scene, mode, listed: bool):
@@ -46,7 +47,7 @@ def main():
     print(header)
     print("-" * len(header))
     for size in ((64, 256) if quick else (64, 128, 256, 512)):
-        scene, name = teapot_scene("normals", size)
+        scene, name = teapot_or_torus(size, "normals")
         for mode in ("hard", "soft"):
             both = {kind: programs(scene, mode, kind == "listed") for kind in ("dense", "listed")}
             calls = [(c, (a,)) for kind in both for c, a, _ in both[kind]]

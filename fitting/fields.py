@@ -12,6 +12,7 @@ row i of ``lights.color``).
 from __future__ import annotations
 
 import dataclasses
+import re
 
 import jax.numpy as jnp
 import numpy as np
@@ -77,10 +78,6 @@ class Field:
         return self.type.name if self.index is None else f"{self.type.name}{self.index}"
 
     @property
-    def kind(self) -> str:
-        return self.type.bijector.name
-
-    @property
     def size(self) -> int:
         return self.type.size
 
@@ -134,11 +131,19 @@ class Field:
             out[head] = value
 
 
-def field(name: str) -> Field:
-    """The Field of a --fit name (already checked by ``params.expand_names``)."""
-    if name in BY_NAME and not BY_NAME[name].per_light:
-        return Field(BY_NAME[name])
+def lookup(name: str) -> Field | None:
+    """The Field of a --fit name (``kd``, ``light0``), or None for a name that is none."""
     for t in FIELDS:
-        if t.per_light and name.startswith(t.name) and name[len(t.name) :].isdigit():
+        if not t.per_light and name == t.name:
+            return Field(t)
+        if t.per_light and re.fullmatch(rf"{t.name}\d+", name):
             return Field(t, int(name[len(t.name) :]))
-    raise AssertionError(name)
+    return None
+
+
+def field(name: str) -> Field:
+    """The Field of a --fit name already checked (``params.expand_names``)."""
+    f = lookup(name)
+    if f is None:
+        raise AssertionError(name)
+    return f

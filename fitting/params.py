@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import re
 
 import jax.numpy as jnp
 import numpy as np
@@ -23,9 +22,8 @@ import numpy as np
 from diffgz.scene import Scene
 
 from . import bijectors as bj
-from .bijectors import EDGE  # noqa: F401 - the boundary init's offset, for callers
 from .errors import FitArgumentError, FitError
-from .fields import FIELDS, Field, field, names_help
+from .fields import FIELDS, Field, field, lookup, names_help
 
 
 def expand_names(names, n_lights: int) -> list[str]:
@@ -37,20 +35,17 @@ def expand_names(names, n_lights: int) -> list[str]:
         if not name:
             continue
         group = next((t for t in FIELDS if t.per_light and name == t.group), None)
-        indexed = next((t for t in FIELDS if t.per_light and re.fullmatch(rf"{t.name}\d+", name)),
-                       None)  # fmt: skip
         if group is not None:
             if n_lights == 0:
                 raise FitArgumentError(f"--fit {name}: the scene has no directional light")
             out += [f"{group.name}{i}" for i in range(n_lights)]
-        elif indexed is not None:
-            if int(name[len(indexed.name) :]) >= n_lights:
-                raise FitArgumentError(f"--fit {name}: the scene has {n_lights} light(s), numbered from 0")
-            out.append(name)
-        elif any(t.name == name and not t.per_light for t in FIELDS):
-            out.append(name)
-        else:
+            continue
+        f = lookup(name)
+        if f is None:
             raise FitArgumentError(f"unknown parameter {name!r}: expected one of {names_help()}")
+        if f.index is not None and f.index >= n_lights:
+            raise FitArgumentError(f"--fit {name}: the scene has {n_lights} light(s), numbered from 0")
+        out.append(name)
     seen = []
     for name in out:  # keep the first of repeats
         if name not in seen:
@@ -239,7 +234,7 @@ def make_spec(names, scene: Scene, gauge: str = "refuse", mode: str = "hard") ->
     L = scene.lights.color.shape[0]
     names = expand_names(names, L)
     if not names:
-        raise FitArgumentError("nothing to fit: name at least one of ka, kd, ks, spec, lights, ambient")
+        raise FitArgumentError(f"nothing to fit: name at least one of {names_help()}")
     moving = [n for n in names if field(n).type.geometry]
     if moving and mode != "soft":
         raise FitArgumentError(f"fitting {', '.join(moving)} moves edges: use --mode soft (hard-mode gradients do not see edges)")

@@ -16,7 +16,8 @@ from conftest import HW4, ROOT, SCENES, require_shared
 from diffgz.presets import default_scene
 import fitting.targets
 from fitting import FitError, build_problem, relative_error, solve, synthetic_target
-from fitting.params import EDGE, make_spec, parse_init
+from fitting.bijectors import EDGE
+from fitting.params import make_spec, parse_init
 from fitting.targets import decode
 
 REFERENCE_INIT = "kd=0.3,ks=0.8,ka=0.3,spec=5"

@@ -14,7 +14,13 @@ import sys
 import numpy as np
 
 from diffgz.asc import read_asc
-from diffgz.errors import DiffgzError
+from diffgz.course.app4 import (
+    APP4_CAMERA,
+    APP4_ROTATE_X,
+    APP4_ROTATE_Y,
+    APP4_SCALE,
+    application4_flat_colors,
+)
 from diffgz.course.gz import (
     GZ_AMBIENT_COEFFICIENT,
     GZ_AMBIENT_LIGHT,
@@ -48,7 +54,7 @@ from diffgz.course.gz import (
     GzPutCamera,
     GzPutTriangle,
 )
-from diffgz.course.app4 import APP4_CAMERA, APP4_ROTATE_X, APP4_ROTATE_Y, APP4_SCALE, application4_flat_colors
+from diffgz.errors import DiffgzError
 
 INTERP = {"flat": GZ_FLAT, "color": GZ_COLOR, "normals": GZ_NORMALS}
 
