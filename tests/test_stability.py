@@ -1,5 +1,6 @@
-"""The stability suite (diffgz.gradcheck, run by python -m fitting stability): every row is a test, and the behaviour at each
-discontinuity that the docstrings describe is asserted here."""
+"""The stability suite (diffgz.gradcheck, run by python -m fitting stability): every row is
+a test, and the behaviour at each discontinuity that the docstrings describe is asserted
+here."""
 
 from __future__ import annotations
 
