@@ -114,7 +114,7 @@ def error_table(repeats):
 def k_table(repeats):
     """First-call (compiling; the bench scripts leave the persistent cache off) and warm
     times of soft render() and of its material gradient over K at 256x256: up to
-    soft.UNROLLED_UP_TO the pairwise depth test is written out, above it is a loop."""
+    coverage.UNROLLED_UP_TO the pairwise depth test is written out, above it is a loop."""
     scene, _ = teapot_or_torus(256, "normals")
     rows = []
     for k in (4, 16, 64):

@@ -5,7 +5,7 @@ next process (a fraction of that).
 The cache lives in ``$DIFFGZ_CACHE_DIR``, or else ``$XDG_CACHE_HOME/diffgz/jax`` (by
 default ``~/.cache/diffgz/jax``). ``DIFFGZ_CACHE=0`` (or the command lines' ``--no-cache``)
 turns it off. A cache directory the caller has already chosen for JAX is used as it is.
-The rasterizer's CPU kernels are FFI targets (``diffgz.kernel``), so the
+The rasterizer's CPU kernels are FFI targets (``diffgz.raster.kernel``), so the
 programs that call them are cached too; Numba keeps the kernels' machine code in a cache
 of its own, and ``diffgz.programs`` keeps the command line's traced programs beside the
 compiled ones (``programs/``). Nothing is evicted (JAX's size limit needs the filelock

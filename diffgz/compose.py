@@ -12,8 +12,8 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Float
 
-from .raster import Fragments
-from .soft import UNROLLED_UP_TO
+from .raster.fragments import Fragments
+from .raster.coverage import UNROLLED_UP_TO
 
 
 def compose(
@@ -21,11 +21,11 @@ def compose(
 ) -> Float[Array, "h w 3"]:
     """Blend K fragment colours per pixel with the background by the fragments' weights.
 
-    Dense fragments (H, W, K) give the image directly; compact ones (F, K) are scattered
-    into an image of the background; slot rows (``slots``) are added into it.
+    Dense fragments (H, W, K) give the image directly; rows (F, K) (``compact``) are
+    scattered into an image of the background; slot rows are added into it.
     """
-    H, W = fragments.image_shape or fragments.background.shape
-    if fragments.slots:  # one row per occupied slot: add each into its pixel
+    H, W = fragments.image_shape if fragments.listed else fragments.background.shape
+    if fragments.layout == "slots":  # one row per occupied slot: add each into its pixel
         # Channel by channel: the weight's gradient is then a sum of three products, not a
         # reduction over a trailing axis of 3 (slow on the CPU).
         w = fragments.weight
@@ -45,7 +45,7 @@ def compose(
     else:
         w_first, colors_first = jnp.moveaxis(w, -1, 0), jnp.moveaxis(colors, -2, 0)  # (K, ...)
         pixels = jax.lax.fori_loop(0, K, lambda k, p: p + w_first[k][..., None] * colors_first[k], pixels)
-    if fragments.pixel is None:
+    if not fragments.listed:
         return pixels
     image = jnp.broadcast_to(background, (H * W, 3)).astype(pixels.dtype)
     return image.at[fragments.pixel].set(pixels, mode="drop").reshape(H, W, 3)

@@ -11,7 +11,7 @@ from __future__ import annotations
 import jax.numpy as jnp
 from jaxtyping import Array, Float
 
-from .raster import Fragments
+from .raster.fragments import Fragments
 from .safe import materialized
 
 

@@ -123,7 +123,7 @@ def rasterize(
     """Dense fragments (H, W, K) of the scene's triangles (see ``raster.Fragments``), the
     same under jit and outside it, for any scene: no size to give, nothing to overflow.
 
-    mode: "hard" (the course's rasterizer, K = 1) or "soft" (``soft`` module: coverage
+    mode: "hard" (the course's rasterizer, K = 1) or "soft" (``raster.coverage``: coverage
     a smoothstep of d / sigma over [-sigma, sigma], sigma in pixels; soft depth order with
     temperature gamma, a fraction of the scene's depth range; K candidates per pixel).
     sigma and gamma may be traced. tile: tile size in pixels for binning; chunk: (triangle,
@@ -153,7 +153,7 @@ def shade(fragments: Fragments, scene: Scene) -> jax.Array:
     ``mesh.colors`` where there is one (HW3 behaviour). Gouraud ("color"): shade the
     vertices, interpolate the colours. Phong ("normals"): interpolate the normals,
     re-normalise, shade every fragment. Soft fragments smooth the lighting's sign rule over
-    their ``sign_width`` (soft.SIGN_WIDTH gamma), so that the soft image is continuous in
+    their ``sign_width`` (coverage.SIGN_WIDTH gamma), so that the soft image is continuous in
     the normals.
 
     Shading costs what is on screen: dense Gouraud and Phong fragments are shaded as the
@@ -161,7 +161,7 @@ def shade(fragments: Fragments, scene: Scene) -> jax.Array:
     sizes (``LISTED_SIZES``) chosen at run time by ``lax.switch``, from ``LISTED_FROM``
     pixels up; the image is the same to rounding (float32: 1e-7).
     """
-    if fragments.pixel is not None or scene.interp == "flat":
+    if fragments.listed or scene.interp == "flat":
         return _shade(fragments, scene)
     H, W, K = fragments.tri.shape
     if H * W < LISTED_FROM:

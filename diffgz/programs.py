@@ -38,7 +38,7 @@ def run(name: str, fn, *args):
         return fn(*args)
     from jax import export
 
-    from . import kernel
+    from .raster import kernel
 
     leaves, treedef = jax.tree_util.tree_flatten(args)
     path = where / "programs" / f"{name}-{_key(name, treedef, leaves, kernel)}"

@@ -43,9 +43,9 @@ def _fresh_jax_caches():
 @pytest.fixture
 def pure_jax():
     """Runs the test on the rasterizer's pure-JAX path (as on a GPU, or without Numba)
-    instead of the compiled CPU kernels (diffgz.kernel). The choice is made when tracing, so
+    instead of the compiled CPU kernels ((diffgz.raster.kernel)). The choice is made when tracing, so
     JAX's caches are emptied before and after."""
-    from diffgz import kernel
+    from diffgz.raster import kernel
 
     was = kernel.available
     kernel.available = False

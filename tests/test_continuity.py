@@ -22,7 +22,7 @@ from diffgz import raster
 from diffgz.compose import compose
 from diffgz.lighting import lighting
 from diffgz.presets import default_scene
-from diffgz.soft import SIGN_WIDTH
+from diffgz.raster.coverage import SIGN_WIDTH
 
 W = H = 20
 LAYERS = 7

@@ -1,4 +1,4 @@
-"""K, the candidates a soft pixel keeps, is a size: up to soft.UNROLLED_UP_TO the pairwise
+"""K, the candidates a soft pixel keeps, is a size: up to coverage.UNROLLED_UP_TO the pairwise
 depth test is written out, above it a loop (compile time constant in K, issue 11). Both
 forms must give the same weights, and a large K the untruncated image."""
 
@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 import diffgz
-from diffgz import soft
+from diffgz.raster import coverage
 from diffgz.presets import default_scene
 
 
@@ -20,22 +20,22 @@ def test_looped_occlusion_matches_unrolled():
     """K = 8 both ways, float64, with coincident layers (z' ties) and empty slots (D = 0)."""
     with jax.enable_x64(True):
         rng = np.random.default_rng(0)
-        K = soft.UNROLLED_UP_TO
+        K = coverage.UNROLLED_UP_TO
         D = rng.uniform(0, 1, (K, 5, 7))
         D[2, :2] = 0
         z = rng.uniform(0, 1, (K, 5, 7))
         z[5] = z[4]
         D, z, gamma = jnp.asarray(D), jnp.asarray(z), jnp.asarray(0.05)
-        unrolled, looped = soft._occlusion_unrolled(D, z, gamma), soft._occlusion_looped(D, z, gamma)
+        unrolled, looped = coverage._occlusion_unrolled(D, z, gamma), coverage._occlusion_looped(D, z, gamma)
         assert unrolled.shape == looped.shape == (K, 5, 7)
         np.testing.assert_allclose(looped, unrolled, rtol=1e-14, atol=1e-15)
-        for occlusion in (soft._occlusion_unrolled, soft._occlusion_looped):
+        for occlusion in (coverage._occlusion_unrolled, coverage._occlusion_looped):
             assert float(jnp.max(jnp.abs(occlusion(D, z, gamma)[4] - occlusion(D, z, gamma)[5]) - jnp.abs(D[4] - D[5]))) <= 1e-12
 
         def weigh(occlusion):
             return jax.grad(lambda D, z: jnp.sum(jnp.sin(occlusion(D, z, gamma))), argnums=(0, 1))(D, z)
 
-        for a, b in zip(weigh(soft._occlusion_looped), weigh(soft._occlusion_unrolled)):
+        for a, b in zip(weigh(coverage._occlusion_looped), weigh(coverage._occlusion_unrolled)):
             np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-13)
 
 
@@ -67,7 +67,7 @@ def test_compose_over_many_candidates_adds_in_order():
     from diffgz.raster import Fragments
 
     rng = np.random.default_rng(1)
-    H, W, K = 3, 4, soft.UNROLLED_UP_TO + 4
+    H, W, K = 3, 4, coverage.UNROLLED_UP_TO + 4
     weight = jnp.asarray(rng.uniform(0, 1 / K, (H, W, K)), jnp.float32)
     colors = jnp.asarray(rng.uniform(0, 1, (H, W, K, 3)), jnp.float32)
     bg_weight = 1 - jnp.sum(weight, -1)

@@ -1,4 +1,4 @@
-"""The compiled CPU kernels (diffgz.kernel) against the pure-JAX path they stand in for: the
+"""The compiled CPU kernels ((diffgz.raster.kernel)) against the pure-JAX path they stand in for: the
 same z-buffer winners and the same soft candidates, pixel for pixel, on the course's scenes,
 on random triangles (shared edges, exact ties, off-screen and degenerate ones), at several
 tile sizes, in float32 and float64, with packed and exact soft keys."""
@@ -12,7 +12,8 @@ import pytest
 
 import diffgz
 from conftest import SCENES, require_shared
-from diffgz import kernel, raster
+from diffgz import raster
+from diffgz.raster import kernel
 from diffgz.presets import application4_scene, default_scene, torus
 from diffgz.pipeline import screen_space
 from diffgz.scene import Mesh

@@ -203,3 +203,21 @@ def test_select_top_quantised_keys_keep_order_and_ties(T):
         assert list(np.asarray(packed)[q]) == want
         fifth = sorted(zip(-k[p == q], t[p == q]))[4:5]
         assert int(runner_up[q]) == (fifth[0][1] if fifth else T)
+
+
+def test_fragments_record_their_layout_and_check_it():
+    """One Fragments type: dense (what rasterize returns) or listed rows, which the type
+    records and checks; listed rows carry their pixels and the image's shape."""
+    fields = dict(tri=jnp.zeros((2, 1), jnp.int32), weight=jnp.zeros((2, 1)), bary=jnp.zeros((2, 1, 3)),
+                  depth=jnp.ones((2, 1)), background=jnp.ones(2), truncated=jnp.zeros((), jnp.int32),
+                  n_triangles=1)  # fmt: skip
+    rows = raster.Fragments(**fields, pixel=jnp.array([0, 3]), image_shape=(2, 2), layout="rows")
+    assert rows.listed and rows.layout == "rows"
+    dense = raster.no_fragments(3, 2, 1, jnp.float32)
+    assert dense.layout == "dense" and not dense.listed and dense.tri.shape == (2, 3, 1)
+    with pytest.raises(ValueError, match="one of"):
+        raster.Fragments(**fields, layout="sparse")
+    with pytest.raises(ValueError, match="pixel and image_shape"):
+        raster.Fragments(**fields, layout="rows")
+    with pytest.raises(ValueError, match="pixel and image_shape"):
+        raster.Fragments(**fields, pixel=jnp.array([0, 3]), image_shape=(2, 2))

@@ -35,7 +35,7 @@ SCRIPT = textwrap.dedent(
     # A batch of cameras through rasterize + shade, sharded the same way. The partitioned
     # program rounds differently; in float32 soft mode the weights amplify that by up to
     # 1 / gamma, and a float32 key quantum may reorder two candidates the fade then weighs
-    # by up to 1.5 / soft.FADE quanta (soft.py); in float64 keys are exact.
+    # by up to 1.5 / coverage.FADE quanta (raster/coverage.py); in float64 keys are exact.
     for dtype, atol in (("float32", {"hard": 1e-5, "soft": 1e-4}), ("float64", {"hard": 1e-11, "soft": 1e-11})):
         with jax.enable_x64(dtype == "float64"):
             scene = default_scene(32, 32, dtype=jnp.dtype(dtype))

@@ -173,9 +173,10 @@ def test_compact_fragments_shade_as_dense(mode):
     # equal to float32 rounding: compact and dense rows compile to differently vectorised pow
     scene = default_scene(48, 48)
     dense = diffgz.rasterize(scene, mode)
-    assert dense.pixel is None and dense.tri.shape[:2] == (48, 48)
+    assert dense.layout == "dense" and dense.pixel is None and dense.tri.shape[:2] == (48, 48)
     listed = diffgz.compact(dense)  # hard: one row per pixel drawn; soft: per occupied slot
-    assert listed.pixel is not None and listed.slots == (mode == "soft")
+    assert listed.layout == ("slots" if mode == "soft" else "rows") and listed.pixel is not None
+    assert listed.image_shape == (48, 48)
     if mode == "hard":
         used = int(np.sum(np.asarray(dense.background) < 1))
     else:
@@ -208,7 +209,7 @@ def _vmap_over_cameras_and_lights(dtype):
 
     batch = jax.vmap(at_camera)(positions)
     # The batched program rounds differently; in float32 the weights amplify that by up to
-    # 1 / gamma (and the fade of candidates near the K kept by up to 1.5 / soft.FADE).
+    # 1 / gamma (and the fade of candidates near the K kept by up to 1.5 / coverage.FADE).
     atol = 1e-4 if dtype == jnp.float32 else 1e-11
     for i in range(2):
         np.testing.assert_allclose(np.asarray(batch[i]), np.asarray(at_camera(positions[i])), atol=atol)

@@ -78,7 +78,7 @@ def without(index):
 @pytest.mark.parametrize("name", ["degenerate: coincident vertices", "degenerate: two coincident vertices",
                                   "vertex behind the eye", "triangle straddling the eye"])  # fmt: skip
 def test_skipped_triangles_draw_nothing_and_get_no_gradient(suite, name, mode):
-    """raster.rasterize_hard, soft.soft_terms, transform.to_screen: zero-area triangles and
+    """raster.rasterize_hard, coverage.soft_terms, transform.to_screen: zero-area triangles and
     triangles with a vertex behind the eye draw nothing."""
     _, _, with_it = render(name, mode)
     _, _, alone = render(name, mode, edit=without(1))
@@ -90,7 +90,7 @@ def test_skipped_triangles_draw_nothing_and_get_no_gradient(suite, name, mode):
 def test_collinear_in_model_space_is_a_sliver_on_screen():
     """Collinear model vertices are not exactly collinear after the float projection: the
     hard mode draws nothing (no pixel centre inside); the soft mode draws the sliver as a
-    line of coverage about 1/2 (soft.py: a sliver's boundary distance is 0 along it)."""
+    line of coverage about 1/2 (raster/coverage.py: a sliver's boundary distance is 0 along it)."""
     name = "degenerate: zero area (collinear)"
     _, _, with_it = render(name, "hard")
     _, _, alone = render(name, "hard", edit=without(1))

@@ -7,7 +7,7 @@ Numba ``cfunc`` that reads XLA's call frame), that visit each (triangle, pixel) 
 in triangle order, keeping a running z-buffer or a running top-K per pixel. XLA's CPU
 code cannot do that: a scatter into the image runs several times slower than a loop, and a
 top-K needs K + 1 passes over the pairs. The kernels reproduce the pure-JAX path
-(``raster.select_top``) exactly: the same edge functions, depths and keys, evaluated in the
+(``topk.select_top``) exactly: the same edge functions, depths and keys, evaluated in the
 same order and precision, and the same tie rule (the earlier triangle).
 
 ``lax.platform_dependent`` picks them on the CPU only; other platforms (a GPU) run the
@@ -35,7 +35,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .soft import KEY_RANGE
+from .coverage import KEY_RANGE
 
 try:  # Numba is a dependency, but the renderer works (more slowly) without it
     import numba
@@ -89,7 +89,7 @@ if available:
 
     @_jit
     def _canonical_edge(xa, ya, xb, yb):
-        # The edge from its endpoint with the smaller (y, x), as raster._edges: the two
+        # The edge from its endpoint with the smaller (y, x), as binning.oriented_edges: the two
         # triangles sharing an edge then compute exactly negated values.
         if ya > yb or (ya == yb and xa > xb):
             return xb, yb, xa, ya, True
@@ -97,7 +97,7 @@ if available:
 
     @_jit
     def _edge(x, y, t, a, b, negative):
-        """Edge a -> b of triangle t as raster._edges sets it up: the canonical (A, B) and
+        """Edge a -> b of triangle t as binning.oriented_edges sets it up: the canonical (A, B) and
         start point, whether the orientation flips them, and the top-left rule."""
         xu, yu, xv, yv, swap = _canonical_edge(x[t, a], y[t, a], x[t, b], y[t, b])
         Ac, Bc = yu - yv, xv - xu
@@ -155,14 +155,14 @@ if available:
 
     @_jit
     def _zbuffer(x, y, z, area2, valid, box_lo, box_hi, offsets, width, height, winner):
-        """raster.rasterize_hard's fragments, one triangle at a time: winner (H * W,) int32
+        """hard.rasterize_hard's fragments, one triangle at a time: winner (H * W,) int32
         gets the triangle of least depth (strictly less: the earlier one on equal depth).
         offsets[i] is i in the coordinates' dtype, so that every operation stays in it.
         valid and the boxes: ``_hard_boxes``.
 
         Each row of a box wider than NARROW_FROM columns is walked only over the pixels that
         a float64 bound lets through (``_row_span``); every pixel left is tested as the
-        pure-JAX path tests it (``raster.edge_values``, ``raster.plane_depth``), in the
+        pure-JAX path tests it (``binning.edge_values``, ``binning.plane_depth``), in the
         coordinates' dtype."""
         one = offsets[1]
         zbuf = np.empty(width * height, x.dtype)
@@ -208,12 +208,12 @@ if available:
 
     @_jit
     def _soft_bary(xa, ya, ex, ey, inv_area2, px, py):
-        """One edge's barycentric in soft.soft_terms (positive inside)."""
+        """One edge's barycentric in coverage.soft_terms (positive inside)."""
         return (ex * (py - ya) - ey * (px - xa)) * inv_area2
 
     @_jit
     def _soft_distance2(xa, ya, ex, ey, inv_length2, px, py, zero, one):
-        """The squared distance from (px, py) to one edge, as soft.soft_terms computes it."""
+        """The squared distance from (px, py) to one edge, as coverage.soft_terms computes it."""
         rx, ry = px - xa, py - ya
         u = min(max((rx * ex + ry * ey) * inv_length2, zero), one)
         qx, qy = rx - u * ex, ry - u * ey
@@ -239,10 +239,10 @@ if available:
     def _soft_select(xa, ya, ex, ey, inv_length2, inv_area2, z, ok, n_tiles, box_lo, box_hi,
                      offsets, width, height, near, far, sigma, reach, lo, scale, levels,
                      packed, best_tri):  # fmt: skip
-        """raster.select_soft's candidates, one triangle at a time: best_tri (H * W, K + 1)
+        """soft.select_soft's candidates, one triangle at a time: best_tri (H * W, K + 1)
         gets, per pixel, the K + 1 triangles of largest selection key, best first (keys
         quantised as select_top packs them when ``packed``; ties to the earlier one). The
-        terms are soft.soft_terms, soft.inverse_depth and soft.selection_key, written out."""
+        terms are coverage.soft_terms, coverage.inverse_depth and coverage.selection_key, written out."""
         zero, one, two = offsets[0], offsets[1], offsets[2]
         c6, c15, c10 = offsets[6], offsets[15], offsets[10]
         n_pix, slots = best_tri.shape
@@ -362,7 +362,7 @@ if available:
 
     @_jit
     def _hard_boxes(x, y, z, area2, in_front, width, height):
-        """raster.bin_triangles' box of pixel centres (box_lo, box_hi (T, 2) int32) and
+        """binning.bin_triangles' box of pixel centres (box_lo, box_hi (T, 2) int32) and
         whether each triangle is drawn at all (valid (T,) int32), from the screen-space
         vertices: the same min, max, ceil, floor and clips, which round nothing."""
         T = x.shape[0]
@@ -508,8 +508,8 @@ def _call(name, result, *args):
 
 def zbuffer(screen, area2, in_front, width: int, height: int):
     """The hard z-buffer's winners (H * W,) int32 (T where nothing is drawn) of screen-space
-    triangles (T, 3, 3) with twice their signed areas (``raster.Bins.area2``), as
-    ``raster.rasterize_hard``'s pure-JAX path finds them. The kernel bins the triangles
+    triangles (T, 3, 3) with twice their signed areas (``binning.Bins.area2``), as
+    ``hard.rasterize_hard``'s pure-JAX path finds them. The kernel bins the triangles
     itself (``_hard_boxes``): reading the screen once costs less than XLA's slices of it."""
     result = jax.ShapeDtypeStruct((width * height,), jnp.int32)
     sizes = np.array([width, height], np.int32)
@@ -517,13 +517,13 @@ def zbuffer(screen, area2, in_front, width: int, height: int):
 
 
 def soft_candidates(bins, setup, near, far, sigma, reach, K: int, width: int, height: int):
-    """Per pixel, the K + 1 candidates of largest ``soft.selection_key`` (H * W, K + 1) int32,
-    best first (T for an empty slot), as ``raster.select_soft``'s pure-JAX path keeps them
-    (``select_top`` with ``key_range=soft.KEY_RANGE``)."""
+    """Per pixel, the K + 1 candidates of largest ``coverage.selection_key`` (H * W, K + 1) int32,
+    best first (T for an empty slot), as ``soft.select_soft``'s pure-JAX path keeps them
+    (``select_top`` with ``key_range=coverage.KEY_RANGE``)."""
     T = bins.x.shape[0]
     tri_bits = max(1, T.bit_length())
     key_bits = 31 - tri_bits
-    packed = key_bits >= 16 and bins.x.dtype == jnp.float32  # as raster.select_soft
+    packed = key_bits >= 16 and bins.x.dtype == jnp.float32  # as soft.select_soft
     levels = (1 << key_bits) - 1 if packed else 0
     lo, hi = KEY_RANGE
     scale = levels / (hi - lo)

@@ -57,7 +57,7 @@ coincide). The fade goes to a step as gamma goes to 0 (and partial coverage to a
 
 Discontinuities left, all of them hard geometry: a triangle with a vertex crossing behind
 the eye, or with exactly zero screen area, draws nothing. Besides: in float32 the selection
-keys are quantised (``raster.select_top``), so two candidates whose keys differ by less
+keys are quantised (``topk.select_top``), so two candidates whose keys differ by less
 than a quantum (3 / 2^16 or finer) may be kept in the wrong order, a jump of at most about
 a quantum / FADE in their coverage (float64 keys are exact). Soft fragments carry
 SIGN_WIDTH gamma as their ``sign_width``: shading smooths the lighting's sign rule over
@@ -81,7 +81,7 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array
 
-from .safe import safe_sqrt
+from ..safe import safe_sqrt
 
 CUTOFF = 1.0  # coverage reaches sigma * CUTOFF pixels outside a triangle, and no further
 TRANSMITTANCE_FLOOR = 1e-6  # keeps weights defined when 3 or more layers coincide exactly
