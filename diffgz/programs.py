@@ -2,11 +2,15 @@
 lowers what its first run did (JAX's persistent cache, ``diffgz.cache``, keeps only the
 compiled code: tracing and lowering a render still take about a second on a small machine).
 
-``run(name, fn, *args)`` is ``fn(*args)``. Where the compilation cache is on, the program is
-exported (``jax.export``) to ``<cache>/programs/`` the first time, under a key of
-everything that shapes it: this package's source, the versions of JAX, jaxlib and Numba,
-the devices, x64, whether the CPU kernels run, the arguments' tree structure (a scene's
-static fields: size, interpolation, background) and their shapes and dtypes. A later
+``run(name, fn, *args)`` is ``fn(*args)``; ``compiled(name, fn, *args)`` is a compiled
+function of arguments like ``args`` that returns fn's outputs flat (the fitting's solver
+steps, whose state is a pytree of the solver's own types). Where the compilation cache is
+on, the program is exported (``jax.export``) to ``<cache>/programs/`` the first time, under
+a key of everything that shapes it: this package's source (and the caller's, ``packages``),
+the versions of JAX, jaxlib and Numba, the devices, x64, whether the CPU kernels run, the
+arguments' tree structure (a scene's static fields: size, interpolation, background) and
+their shapes and dtypes, and what the caller adds (``key``: the numbers and names its
+function closes over). A later
 process with the same key reads it back, registers the kernels it calls (``kernel``), and
 only compiles it, which the persistent cache answers. The image is the same: both runs call
 the one exported program. Anything that fails falls back to ``fn(*args)``: no
@@ -21,6 +25,7 @@ import functools
 import hashlib
 import json
 import os
+import re
 from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
 
@@ -31,34 +36,88 @@ from . import cache
 _PACKAGE = Path(__file__).resolve().parent
 
 
-def run(name: str, fn, *args):
-    """fn(*args) for pytrees of arrays ``args``, traced once per key on this machine."""
+def run(name: str, fn, *args, key=()):
+    """fn(*args) for pytrees of arrays ``args``, traced once per key on this machine.
+
+    key: strings for what else shapes the program (Python numbers ``fn`` closes over)."""
+    leaves, treedef = jax.tree_util.tree_flatten(args)
+
+    def flat(*leaves):
+        return fn(*jax.tree_util.tree_unflatten(treedef, leaves))
+
+    program = _program(name, flat, leaves, treedef, key, ())
+    return fn(*args) if program is None else program(*leaves)
+
+
+def compiled(name: str, fn, *args, key=(), packages=()):
+    """A compiled program g with g(*args2) = the leaves of fn(*args2), a list, for any
+    ``args2`` of the tree structure, shapes and dtypes of ``args``, traced once per key on
+    this machine as ``run`` does (and compiled now, so that a caller can time it apart from
+    running it). Outputs come back flat, so that an output of any pytree type (a solver's
+    state) needs no serialising; the caller knows their order.
+
+    key: strings for what else shapes the program; packages: folders of other source
+    (besides this package's) that the program is traced from."""
+    leaves, treedef = jax.tree_util.tree_flatten(args)
+    leaves = _strong(leaves)
+
+    def flat(*leaves):
+        return jax.tree_util.tree_leaves(fn(*jax.tree_util.tree_unflatten(treedef, leaves)))
+
+    program = _program(name, flat, leaves, treedef, key, packages) or jax.jit(flat)
+    ready = program.lower(*leaves).compile()
+    return lambda *args: ready(*_strong(jax.tree_util.tree_leaves(args)))
+
+
+def _strong(leaves) -> list:
+    """The leaves with weak types made strong (a traced scalar is weak, the same value read
+    back from an exported program is not): one key and one compiled program for both."""
+    return [jax.lax.convert_element_type(a, a.dtype) if getattr(a, "weak_type", False) else a
+            for a in leaves]  # fmt: skip
+
+
+def _program(name, flat, leaves, treedef, key, packages):
+    """jit of the exported ``flat`` (read back, or exported now), or None where programs are
+    not kept (no cache, no serialiser, or a program that cannot be exported)."""
     where = cache.active_dir()
     if where is None or not _can_serialize():
-        return fn(*args)
+        return None
     from jax import export
 
     from .raster import kernel
 
-    leaves, treedef = jax.tree_util.tree_flatten(args)
-    path = where / "programs" / f"{name}-{_key(name, treedef, leaves, kernel)}"
+    digest = _key(name, treedef, leaves, kernel, key, packages)
+    path = where / "programs" / f"{name}-{digest}"
     exported = _read(path, export, kernel)
     if exported is _UNEXPORTABLE:
-        return fn(*args)
+        return None
     if exported is None:
-
-        def flat(*leaves):
-            return fn(*jax.tree_util.tree_unflatten(treedef, leaves))
-
-        checks = [export.DisabledSafetyCheck.custom_call(n) for n in kernel.target_names()]
-        try:
-            exported = export.export(jax.jit(flat), disabled_checks=checks)(*leaves)
-        except Exception:  # noqa: BLE001 - not exportable (a host callback): run it plainly,
-            _store(path, {".json": json.dumps({"exportable": False}).encode()})  # and no more tries
-            return fn(*args)
+        exported = _export(export, flat, leaves, kernel.target_names())
+        if exported is None:  # not exportable (a host callback): run it plainly, and no more tries
+            _store(path, {".json": json.dumps({"exportable": False}).encode()})
+            return None
         _store(path, {".jaxexport": bytes(exported.serialize()),
                       ".json": json.dumps({"ffi_targets": kernel.registered()}).encode()})  # fmt: skip
-    return jax.jit(exported.call)(*leaves)
+    return jax.jit(exported.call)
+
+
+def _export(export, flat, leaves, targets):
+    """export(jit(flat)) at leaves, or None. Custom calls without JAX's compatibility
+    guarantee (ours, and LAPACK's that a solver's linear algebra calls) are allowed: a
+    program is read back only by the versions it was written with (``_key``)."""
+    targets = set(targets)
+    for _ in range(4):
+        checks = [export.DisabledSafetyCheck.custom_call(n) for n in sorted(targets)]
+        try:
+            return export.export(jax.jit(flat), disabled_checks=checks)(*leaves)
+        except ValueError as e:
+            named = set(re.findall(r"stablehlo\.custom_call @(\w+)", str(e))) - targets
+            if "compatibility guarantees" not in str(e) or not named:
+                return None
+            targets |= named
+        except Exception:  # noqa: BLE001 - e.g. a host callback
+            return None
+    return None
 
 
 def _can_serialize() -> bool:
@@ -103,20 +162,22 @@ def _store(path: Path, files: dict) -> None:
 
 
 @functools.cache
-def _source_digest() -> str:
-    """This package's source, once per process."""
+def _source_digest(package: Path = _PACKAGE) -> str:
+    """A package's source (this one's by default), once per process."""
     digest = hashlib.sha256()
-    for file in sorted(_PACKAGE.rglob("*.py")):
-        digest.update(file.relative_to(_PACKAGE).as_posix().encode())
+    for file in sorted(package.rglob("*.py")):
+        digest.update(file.relative_to(package).as_posix().encode())
         digest.update(file.read_bytes())
     return digest.hexdigest()
 
 
-def _key(name: str, treedef, leaves, kernel) -> str:
+def _key(name: str, treedef, leaves, kernel, key=(), packages=()) -> str:
     devices = jax.devices()
     parts = [
         name,
         _source_digest(),
+        *(_source_digest(Path(p).resolve()) for p in packages),
+        *key,
         jax.__version__,
         _version("jaxlib"),
         _version("numba"),

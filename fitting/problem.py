@@ -11,12 +11,14 @@ rasteriser under jit at every evaluation.
 from __future__ import annotations
 
 import dataclasses
+from pathlib import Path
 
 import equinox as eqx
 import jax.numpy as jnp
 import numpy as np
 
 import diffgz
+from diffgz import programs
 from diffgz.cache import enable_compilation_cache
 from diffgz.defaults import DEFAULT_GAMMA, DEFAULT_K, DEFAULT_SIGMA
 from diffgz.scene import Scene
@@ -25,6 +27,7 @@ from .errors import FitArgumentError, FitError
 from .params import ParamSpec, make_spec, parse_init
 from .targets import Target, as_target, check_size
 
+_SOURCE = Path(__file__).resolve().parent  # this package's source, in compiled programs' keys
 MODES = ("hard", "soft")
 MASKS = ("auto", "all", "foreground")
 
@@ -67,6 +70,15 @@ class Problem:
         """Residuals that count (mask pixels x 3)."""
         return int(sum(float(jnp.sum(m)) for m in self.data.masks) * 3)
 
+    def compiled(self, name: str, fn, *args, key=()):
+        """``diffgz.programs.compiled``: fn (which calls ``residual``) compiled for args like
+        ``args``, outputs flat, and kept on disk under a key that adds to ``key`` what shapes
+        the residual besides its arguments: the mode, sigma, gamma and K, the fitted fields
+        and this package's source."""
+        problem = (self.mode, repr((self.sigma, self.gamma, self.K)), ",".join(self.spec.names),
+                   repr(self.spec.held))  # fmt: skip
+        return programs.compiled(name, fn, *args, key=(*key, *problem), packages=(_SOURCE,))
+
     def _image(self, scene, fragments, q):
         """A view's float image at q: its fixed raster re-shaded, or a soft render where the
         raster moves."""
@@ -82,9 +94,14 @@ class Problem:
         return parts[0] if len(parts) == 1 else jnp.concatenate(parts)
 
     def render(self, q, view: int = 0):
-        """The float image of a view at q (for display)."""
-        d = self.data
-        return self._image(d.scenes[view], d.fragments[view], jnp.asarray(q, d.scenes[view].dtype))
+        """The float image of a view at q (for display), compiled once per problem shape."""
+        q = jnp.asarray(q, self.data.scenes[view].dtype)
+
+        def image(q, d):
+            return self._image(d.scenes[view], d.fragments[view], q)
+
+        (out,) = self.compiled(f"fit-render-{view}", image, q, self.data)(q, self.data)
+        return out
 
 
 def build_problem(
@@ -199,6 +216,13 @@ def synthetic_target(
 
     from .targets import decode
 
+    def render(s):
+        return diffgz.render(s, mode, **soft)
+
+    if quantize and not noise:  # one kept program (``diffgz.programs``) from scene to display
+        display = programs.run("target-display", lambda s: diffgz.display(render(s)), scene,
+                               key=(mode, repr(sorted(soft.items()))))  # fmt: skip
+        return decode(to_8bit(np.asarray(display)), "hw4", "<synthetic 8-bit>")
     image = np.asarray(diffgz.render(scene, mode, **soft), np.float64)
     if noise:
         image = image + np.random.default_rng(seed).normal(0, noise, image.shape)

@@ -110,6 +110,18 @@ class FitResult:
         }
 
 
+_RESULT = jax.tree_util.tree_structure(optx.RESULTS.successful)  # a result code's tree
+
+
+def _is_array_or_shape(x) -> bool:
+    return eqx.is_array(x) or isinstance(x, jax.ShapeDtypeStruct)
+
+
+def _arrays(state) -> list:
+    """The arrays of a solver state (its other parts, traced functions, are left out)."""
+    return jax.tree_util.tree_leaves(eqx.filter(state, eqx.is_array))
+
+
 def _loss_from_state(state):
     """0.5 |r|^2 at the accepted iterate, where the solver's state holds it."""
     info = getattr(state, "f_info", None)
@@ -163,27 +175,39 @@ def solve(
 
     tags = frozenset()
     u0 = jnp.asarray(spec.u_of_q(problem.q0), dtype)
-    f_struct, aux_struct = jax.eval_shape(lambda u: fn(u, data), u0)
 
     def init(u, d):
+        f_struct, aux_struct = jax.eval_shape(fn, u, d)
         return optimiser.init(fn, u, d, {}, f_struct, aux_struct, tags)
 
-    def step(u, state, d):
+    def init_arrays(u, d):
+        return _arrays(init(u, d))
+
+    def step_arrays(u, arrays, d):
+        # The state's arrays into the state: its other parts (the solver's traced
+        # functions) come from tracing init, as they do for the state init returns.
+        shapes, others = eqx.partition(eqx.filter_eval_shape(init, u, d), _is_array_or_shape)
+        state = eqx.combine(jax.tree_util.tree_unflatten(jax.tree_util.tree_structure(shapes), arrays), others)
         u, state, _ = optimiser.step(fn, u, d, {}, state, tags)
         done, result = optimiser.terminate(fn, u, d, {}, state, tags)
         loss = _loss_from_state(state)
         if loss is None or solver == "adam":  # Adam's state holds the loss before its update
             loss = loss_of(u, d)
-        return u, state, done, result, loss, spec.q_of_u(u)
+        return u, _arrays(state), done, result, loss, spec.q_of_u(u)
 
-    init_c = eqx.filter_jit(init).lower(u0, data).compile()
+    # Compiled programs of flat arrays, traced once per problem shape (``diffgz.programs``:
+    # a second run of the same fit reads them back instead of tracing the renderer again).
+    kept = functools.partial(problem.compiled, key=(solver, repr((rtol, atol, learning_rate))))
+    init_c = kept("fit-init", init_arrays, u0, data)
     state = init_c(u0, data)
-    step_c = eqx.filter_jit(step).lower(u0, state, data).compile()
-    loss_c = eqx.filter_jit(loss_of).lower(u0, data).compile()
+    step_c = kept("fit-step", step_arrays, u0, state, data)
+    loss_c = kept("fit-loss", loss_of, u0, data)
+    n_state = len(state)
     report = _progress(progress, max_steps)
     n_res = problem.n_residuals
     u = u0
-    loss0 = float(loss_c(u0, data))
+    (loss0,) = loss_c(u0, data)
+    loss0 = float(loss0)
     entry = functools.partial(_entry, n_res=n_res, truth=truth, named=_namer(problem))
     history = [entry(0, 0.0, loss0, q=problem.q0)]
     compile_s = time.perf_counter() - t0
@@ -193,7 +217,8 @@ def solve(
     it = 0
     try:
         for it in range(1, max_steps + 1):
-            u_new, state, done, result, loss, q = step_c(u, state, data)
+            out = step_c(u, state, data)
+            u_new, state, (done, code, loss, q) = out[0], out[1 : 1 + n_state], out[1 + n_state :]
             loss = float(loss)
             elapsed = time.perf_counter() - t_start
             if not math.isfinite(loss) or not bool(jnp.all(jnp.isfinite(u_new))):
@@ -208,8 +233,8 @@ def solve(
                 message = f"converged (loss unchanged to {STALL_RTOL:g} relative over {STALL_STEPS} iterations)"
                 break
             if bool(done):
-                ok = result == optx.RESULTS.successful
-                converged = bool(ok)
+                result = jax.tree_util.tree_unflatten(_RESULT, [code])
+                converged = bool(result == optx.RESULTS.successful)
                 message = "converged (rtol/atol met)" if converged else f"stopped: {optx.RESULTS[result]}"
                 break
     except KeyboardInterrupt:  # keep the work done so far

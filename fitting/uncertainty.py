@@ -31,10 +31,10 @@ INSENSITIVE_RTOL = 1e-4  # |J_j| max(|q_j|, 1e-3) below this, relative to the la
 
 def jacobian(problem, q) -> tuple[np.ndarray, np.ndarray]:
     """(J (m x n), r (m,)) at q, in float64 numpy."""
-    fn = jax.jit(problem.residual)
     q = jax.numpy.asarray(q, problem.data.targets[0].dtype)
-    J = jax.jit(jax.jacfwd(problem.residual))(q, problem.data)
-    return np.asarray(J, np.float64), np.asarray(fn(q, problem.data), np.float64)
+    (J,) = problem.compiled("fit-jacobian", jax.jacfwd(problem.residual), q, problem.data)(q, problem.data)
+    (r,) = problem.compiled("fit-residual", problem.residual, q, problem.data)(q, problem.data)
+    return np.asarray(J, np.float64), np.asarray(r, np.float64)
 
 
 def analyse(problem, q) -> tuple[dict, np.ndarray, np.ndarray]:

@@ -107,6 +107,42 @@ def test_programs_are_read_back_without_tracing(tmp_path, monkeypatch):
     assert traced == [24, 24, 16, 24]
 
 
+
+@pytest.mark.slow
+def test_a_fits_programs_are_read_back_without_tracing(tmp_path, monkeypatch):
+    """A second fit of the same problem (a second README fit) reads its solver steps and its
+    analysis back (``diffgz.programs.compiled``): nothing is traced, the fit is the same
+    iterate for iterate, and no program (not LM's, with its LAPACK calls) was left out."""
+    from diffgz import cache
+    from diffgz.presets import default_scene
+    from fitting.problem import Problem, build_problem, synthetic_target
+    from fitting.solvers import solve
+
+    pytest.importorskip("flatbuffers")
+    monkeypatch.setitem(cache._state, "dir", tmp_path)
+    scene = default_scene(24, 24)
+    target = synthetic_target(scene, quantize=True)
+    traced = []
+    image = Problem._image
+    monkeypatch.setattr(Problem, "_image", lambda self, *a: traced.append(1) or image(self, *a))
+
+    def fit():
+        return solve(build_problem(scene, target, "kd,ks", "kd=0.4,ks=0.5", cache=False), max_steps=6)
+
+    first = fit()
+    stored = {p.name.split("-")[1] for p in (tmp_path / "programs").glob("fit-*.jaxexport")}
+    assert stored == {"init", "step", "loss", "jacobian", "residual"}, stored
+    records = [json.loads(p.read_text()) for p in (tmp_path / "programs").glob("fit-*.json")]
+    assert all("ffi_targets" in r for r in records), records  # none noted as not exportable
+    n_traced = len(traced)
+    assert n_traced > 0
+    second = fit()
+    assert len(traced) == n_traced  # read back: the residual was not traced again
+    assert [h["loss"] for h in second.history] == [h["loss"] for h in first.history]
+    np.testing.assert_array_equal(second.q, first.q)
+    np.testing.assert_array_equal(second.q_stderr, first.q_stderr)
+
+
 QUAD = np.array([[0.0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0]])
 
 
