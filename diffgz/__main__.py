@@ -1,7 +1,5 @@
 """``python -m diffgz`` is the ``diffgz`` command."""
 
-import sys
+from .cli import entry
 
-from .cli import main
-
-sys.exit(main())
+entry()

@@ -42,6 +42,28 @@ def dispatch(parser, run, argv, name: str) -> int:
         return 2 if isinstance(err, ArgumentError) else 1
 
 
+def exit_with(main, argv=None):
+    """End the process with ``main(argv)``'s exit status, as ``sys.exit`` would, but without
+    waiting for JAX's own clean-up at exit (its backends and compiled programs freed one by
+    one: 0.2 to 0.6 s of a command's wall time on the 2-core machine, for nothing a command
+    line needs). Output is flushed first; every file a command writes is closed by then.
+    For the command lines' entry points only: a test calls ``main`` itself."""
+    import os
+
+    try:
+        code = main(argv)
+    except SystemExit as stop:  # --help, --version and argument errors
+        code = stop.code
+    if code is None:
+        code = 0
+    elif not isinstance(code, int):
+        print(code, file=sys.stderr)
+        code = 1
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(code)
+
+
 def package_version() -> str:
     from importlib.metadata import PackageNotFoundError, version
 
@@ -101,5 +123,10 @@ def main(argv=None) -> int:
     return dispatch(_parser(), _render, argv, "diffgz")
 
 
+def entry():
+    """The ``diffgz`` console command (``exit_with``)."""
+    exit_with(main)
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    entry()

@@ -69,6 +69,26 @@ def compiled(name: str, fn, *args, key=(), packages=()):
     return lambda *args: ready(*_strong(jax.tree_util.tree_leaves(args)))
 
 
+def compact(scene, mode: str = "hard", **soft):
+    """``diffgz.compact(diffgz.rasterize(scene, mode, **soft))`` (soft: sigma, gamma, K as
+    Python numbers) as two kept programs (``compiled``): one counts the rows, one lists them
+    at the size that holds them. A fit's fixed raster, read back in its second run."""
+    from . import pipeline
+    from .raster import count_rows, list_rows, padded_size, rows_structure
+
+    key = (mode, repr(sorted(soft.items())))
+
+    def raster(s):
+        return pipeline.rasterize(s, mode, **soft)
+
+    (n,) = compiled("raster-count", lambda s: count_rows(raster(s)), scene, key=key)(scene)
+    size = padded_size(int(n))
+    leaves = compiled("raster-rows", lambda s: list_rows(raster(s), size), scene, key=(*key, str(size)))(scene)
+    K = soft.get("K", 1) if mode != "hard" else 1
+    structure = rows_structure(scene.mesh.positions.shape[0], (scene.height, scene.width), K, mode != "hard")
+    return jax.tree_util.tree_unflatten(structure, leaves)
+
+
 def _strong(leaves) -> list:
     """The leaves with weak types made strong (a traced scalar is weak, the same value read
     back from an exported program is not): one key and one compiled program for both."""

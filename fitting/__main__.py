@@ -1,5 +1,7 @@
-import sys
+"""``python -m fitting``: the fitting command line (``fitting.cli``)."""
+
+from diffgz.cli import exit_with
 
 from .cli import main
 
-sys.exit(main())
+exit_with(main)

@@ -220,4 +220,6 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    from diffgz.cli import exit_with
+
+    exit_with(main)

@@ -154,16 +154,17 @@ def build_problem(
     for s, t in zip(scenes, targets):
         check_size(t, s.width, s.height)
         dtype = s.dtype
-        # A fixed raster is compacted once, so that each step shades what is on screen.
-        hard = diffgz.rasterize(s)
+        # A fixed raster is compacted once, so that each step shades what is on screen; its
+        # programs are kept (a second run of the fit reads them back).
+        hard = programs.compact(s)
         if mode == "hard":
-            f = diffgz.compact(hard)
+            f = hard
         elif spec.moves_geometry():
             f = None
         else:
-            f = diffgz.compact(diffgz.rasterize(s, "soft", sigma=sigma, gamma=gamma, K=K))
+            f = programs.compact(s, "soft", sigma=sigma, gamma=gamma, K=K)
         if mask == "foreground":
-            covered = np.asarray(hard.background) < 1
+            covered = _drawn(hard, s.width, s.height)
         else:
             covered = np.ones((s.height, s.width), bool)
         if not covered.any():
@@ -175,6 +176,14 @@ def build_problem(
     return Problem(spec, data, q0, mode, sigma, gamma, K,
                    tuple(t.source for t in targets), tuple(t.encoding for t in targets),
                    tuple(t.noise for t in targets), mask)  # fmt: skip
+
+
+def _drawn(rows, width: int, height: int) -> np.ndarray:
+    """(H, W) where a hard raster's rows (``compact``) draw a triangle."""
+    pixel, background = np.asarray(rows.pixel), np.asarray(rows.background).reshape(-1)
+    drawn = np.zeros(width * height, bool)
+    drawn[pixel[(pixel < width * height) & (background < 1)]] = True
+    return drawn.reshape(height, width)
 
 
 def resolve_mask(mask: str, spec: ParamSpec) -> str:

@@ -149,7 +149,7 @@ def solve(
     progress: None (quiet), True (print to stderr) or a callable(entry dict).
     truth: the true q, to record the relative parameter error in the history (reports).
     Times, which add up to the call's: compile_s from the call to the first iteration
-    (tracing and compiling init, step and the loss, and the first loss); wall_s the
+    (tracing, or reading back, and compiling init with the first loss, and the step); wall_s the
     iterations; analysis_s what follows them (standard errors, identifiability, the checks
     behind "converged").
     History entries: iter, time_s (since the first iteration), loss, rmse, params (named
@@ -180,8 +180,8 @@ def solve(
         f_struct, aux_struct = jax.eval_shape(fn, u, d)
         return optimiser.init(fn, u, d, {}, f_struct, aux_struct, tags)
 
-    def init_arrays(u, d):
-        return _arrays(init(u, d))
+    def init_arrays(u, d):  # the state's arrays, then the first loss (one program: one load)
+        return _arrays(init(u, d)), loss_of(u, d)
 
     def step_arrays(u, arrays, d):
         # The state's arrays into the state: its other parts (the solver's traced
@@ -198,15 +198,12 @@ def solve(
     # Compiled programs of flat arrays, traced once per problem shape (``diffgz.programs``:
     # a second run of the same fit reads them back instead of tracing the renderer again).
     kept = functools.partial(problem.compiled, key=(solver, repr((rtol, atol, learning_rate))))
-    init_c = kept("fit-init", init_arrays, u0, data)
-    state = init_c(u0, data)
+    *state, loss0 = kept("fit-init", init_arrays, u0, data)(u0, data)
     step_c = kept("fit-step", step_arrays, u0, state, data)
-    loss_c = kept("fit-loss", loss_of, u0, data)
     n_state = len(state)
     report = _progress(progress, max_steps)
     n_res = problem.n_residuals
     u = u0
-    (loss0,) = loss_c(u0, data)
     loss0 = float(loss0)
     entry = functools.partial(_entry, n_res=n_res, truth=truth, named=_namer(problem))
     history = [entry(0, 0.0, loss0, q=problem.q0)]

@@ -32,8 +32,11 @@ INSENSITIVE_RTOL = 1e-4  # |J_j| max(|q_j|, 1e-3) below this, relative to the la
 def jacobian(problem, q) -> tuple[np.ndarray, np.ndarray]:
     """(J (m x n), r (m,)) at q, in float64 numpy."""
     q = jax.numpy.asarray(q, problem.data.targets[0].dtype)
-    (J,) = problem.compiled("fit-jacobian", jax.jacfwd(problem.residual), q, problem.data)(q, problem.data)
-    (r,) = problem.compiled("fit-residual", problem.residual, q, problem.data)(q, problem.data)
+
+    def both(q, data):
+        return jax.jacfwd(problem.residual)(q, data), problem.residual(q, data)
+
+    J, r = problem.compiled("fit-jacobian", both, q, problem.data)(q, problem.data)
     return np.asarray(J, np.float64), np.asarray(r, np.float64)
 
 

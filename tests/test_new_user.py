@@ -131,7 +131,7 @@ def test_a_fits_programs_are_read_back_without_tracing(tmp_path, monkeypatch):
 
     first = fit()
     stored = {p.name.split("-")[1] for p in (tmp_path / "programs").glob("fit-*.jaxexport")}
-    assert stored == {"init", "step", "loss", "jacobian", "residual"}, stored
+    assert stored == {"init", "step", "jacobian"}, stored
     records = [json.loads(p.read_text()) for p in (tmp_path / "programs").glob("fit-*.json")]
     assert all("ffi_targets" in r for r in records), records  # none noted as not exportable
     n_traced = len(traced)
@@ -141,6 +141,29 @@ def test_a_fits_programs_are_read_back_without_tracing(tmp_path, monkeypatch):
     assert [h["loss"] for h in second.history] == [h["loss"] for h in first.history]
     np.testing.assert_array_equal(second.q, first.q)
     np.testing.assert_array_equal(second.q_stderr, first.q_stderr)
+
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("mode", ["hard", "soft"])
+def test_kept_compact_raster_is_the_compact_raster(mode, tmp_path, monkeypatch):
+    """``programs.compact`` (a fit's fixed raster, kept on disk) gives the rows that
+    ``compact(rasterize(...))`` gives, leaf for leaf, read back as well as traced."""
+    from diffgz import cache, programs
+    from diffgz.presets import default_scene
+
+    pytest.importorskip("flatbuffers")
+    monkeypatch.setitem(cache._state, "dir", tmp_path)
+    scene = default_scene(40, 32)
+    soft = dict(sigma=0.5, gamma=0.01, K=4) if mode == "soft" else {}
+    want = diffgz.compact(diffgz.rasterize(scene, mode, **soft))
+    for _ in range(2):  # exported, then read back
+        got = programs.compact(scene, mode, **soft)
+        assert got.layout == want.layout and got.image_shape == want.image_shape == (32, 40)
+        assert jax.tree_util.tree_structure(got) == jax.tree_util.tree_structure(want)
+        for a, b in zip(jax.tree_util.tree_leaves(got), jax.tree_util.tree_leaves(want)):
+            np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    assert len(list((tmp_path / "programs").glob("raster-*.jaxexport"))) == 2
 
 
 QUAD = np.array([[0.0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0]])
@@ -307,6 +330,21 @@ def test_exit_codes(argv, status, message, capsys, tmp_path, monkeypatch):
     assert main(argv) == status
     err = capsys.readouterr().err
     assert message in err and len(err.strip().splitlines()) == 1, err
+
+
+@pytest.mark.parametrize("module, argv, status, out", [
+    ("fitting", ["nonsense"], 2, "invalid choice: 'nonsense'"),
+    ("fitting", ["--version"], 0, "fitting (diffgz)"),
+    ("diffgz", ["render", "--interp", "x"], 2, "invalid choice: 'x'"),
+    ("diffgz", ["render", "no-such-scene.json"], 1, "cannot read scene file"),
+])  # fmt: skip
+def test_processes_end_with_the_commands_status_and_all_their_output(module, argv, status, out, tmp_path):
+    """``python -m diffgz`` and ``python -m fitting`` end by ``diffgz.cli.exit_with`` (no
+    wait for JAX's clean-up): the status is the command's, and what it printed is there."""
+    run = subprocess.run([sys.executable, "-m", module, *argv], capture_output=True, text=True, cwd=tmp_path,
+                         env={**os.environ, "PYTHONPATH": str(ROOT)}, timeout=300)  # fmt: skip
+    assert run.returncode == status, run.stderr
+    assert out in run.stdout + run.stderr
 
 
 def test_scene_to_dict_round_trips_every_value(tmp_path):

@@ -23,7 +23,7 @@ from .binning import (
     count_pairs,
     padded_size,
 )
-from .fragments import LAYOUTS, Fragments, compact, count_rows, list_rows, no_fragments
+from .fragments import LAYOUTS, Fragments, compact, count_rows, list_rows, no_fragments, rows_structure
 from .hard import barycentrics, rasterize_hard
 from .soft import SoftSelection, rasterize_soft, select_soft, soft_fragments
 from .topk import select_top
@@ -31,6 +31,7 @@ from .topk import select_top
 __all__ = [
     "DEFAULT_TILE", "MAX_CHUNK", "MAX_PAIRS", "Bins", "bin_triangles", "chunk_size", "count_pairs",
     "padded_size", "LAYOUTS", "Fragments", "compact", "count_rows", "list_rows", "no_fragments",
+    "rows_structure",
     "barycentrics", "rasterize_hard", "SoftSelection", "rasterize_soft", "select_soft",
     "soft_fragments", "select_top",
 ]  # fmt: skip

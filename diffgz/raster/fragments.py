@@ -71,6 +71,16 @@ class Fragments(eqx.Module):
         return self.layout != "dense"
 
 
+def rows_structure(n_triangles: int, image_shape: tuple, K: int, soft: bool):
+    """The pytree structure of ``compact``'s rows of a raster (K candidates, soft mode or
+    not), made without any fragments: to rebuild them from their leaves, as a program kept
+    on disk returns them (``diffgz.programs.compact``)."""
+    x = 0  # a stand-in leaf
+    rows = Fragments(x, x, x, x, x, x, n_triangles, x if soft else None, x, tuple(image_shape),
+                     "slots" if K > 1 else "rows")  # fmt: skip
+    return jax.tree_util.tree_structure(rows)
+
+
 def no_fragments(width: int, height: int, K: int, dtype) -> Fragments:
     """The fragments of a scene with no triangle: the background everywhere."""
     shape = (height, width, K)
