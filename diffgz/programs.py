@@ -10,13 +10,12 @@ a key of everything that shapes it: this package's source (and the caller's, ``p
 the versions of JAX, jaxlib and Numba, the devices, x64, whether the CPU kernels run, the
 arguments' tree structure (a scene's static fields: size, interpolation, background) and
 their shapes and dtypes, and what the caller adds (``key``: the numbers and names its
-function closes over). A later
-process with the same key reads it back, registers the kernels it calls (``kernel``), and
-only compiles it, which the persistent cache answers. The image is the same: both runs call
-the one exported program. Anything that fails falls back to ``fn(*args)``: no
-``flatbuffers``, an unreadable file, or a program that cannot be exported (one that holds
-a host callback, as the pure-JAX rasterizer's pair-count check does), which is noted under
-its key so that later runs do not try again.
+function closes over). A later process with the same key reads it back, registers the
+kernels it calls (``kernel``), and only compiles it, which the persistent cache answers.
+The image is the same: both runs call the one exported program. Anything that fails falls
+back to ``fn(*args)``: no ``flatbuffers``, an unreadable file, or a program that cannot be
+exported (one that holds a host callback, as the pure-JAX rasterizer's pair-count check
+does), which is noted under its key so that later runs do not try again.
 """
 
 from __future__ import annotations
@@ -83,10 +82,13 @@ def compact(scene, mode: str = "hard", **soft):
 
     (n,) = compiled("raster-count", lambda s: count_rows(raster(s)), scene, key=key)(scene)
     size = padded_size(int(n))
-    leaves = compiled("raster-rows", lambda s: list_rows(raster(s), size), scene, key=(*key, str(size)))(scene)
-    K = soft.get("K", 1) if mode != "hard" else 1
-    structure = rows_structure(scene.mesh.positions.shape[0], (scene.height, scene.width), K, mode != "hard")
-    return jax.tree_util.tree_unflatten(structure, leaves)
+    size_key = (*key, str(size))
+    rows = compiled("raster-rows", lambda s: list_rows(raster(s), size), scene, key=size_key)
+    is_soft = mode != "hard"
+    K = soft.get("K", 1) if is_soft else 1
+    T = scene.mesh.positions.shape[0]
+    structure = rows_structure(T, (scene.height, scene.width), K, is_soft)
+    return jax.tree_util.tree_unflatten(structure, rows(scene))
 
 
 def _strong(leaves) -> list:

@@ -225,12 +225,11 @@ def synthetic_target(
 
     from .targets import decode
 
-    def render(s):
-        return diffgz.render(s, mode, **soft)
-
     if quantize and not noise:  # one kept program (``diffgz.programs``) from scene to display
-        display = programs.run("target-display", lambda s: diffgz.display(render(s)), scene,
-                               key=(mode, repr(sorted(soft.items()))))  # fmt: skip
+        def display_of(s):
+            return diffgz.display(diffgz.render(s, mode, **soft))
+
+        display = programs.run("target-display", display_of, scene, key=(mode, repr(sorted(soft.items()))))
         return decode(to_8bit(np.asarray(display)), "hw4", "<synthetic 8-bit>")
     image = np.asarray(diffgz.render(scene, mode, **soft), np.float64)
     if noise:

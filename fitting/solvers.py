@@ -187,7 +187,8 @@ def solve(
         # The state's arrays into the state: its other parts (the solver's traced
         # functions) come from tracing init, as they do for the state init returns.
         shapes, others = eqx.partition(eqx.filter_eval_shape(init, u, d), _is_array_or_shape)
-        state = eqx.combine(jax.tree_util.tree_unflatten(jax.tree_util.tree_structure(shapes), arrays), others)
+        tree = jax.tree_util.tree_structure(shapes)
+        state = eqx.combine(jax.tree_util.tree_unflatten(tree, arrays), others)
         u, state, _ = optimiser.step(fn, u, d, {}, state, tags)
         done, result = optimiser.terminate(fn, u, d, {}, state, tags)
         loss = _loss_from_state(state)

@@ -25,7 +25,8 @@ def test_images_are_those_of_the_frozen_code(name, frozen):
     require_shared()
     hard, soft = renders(name)
     commit = str(frozen["commit"])[:7]
-    assert digest(hard) == str(frozen[f"{name}/hard_sha256"]), f"{name}: hard image differs from {commit}'s"
+    saved_digest = str(frozen[f"{name}/hard_sha256"])
+    assert digest(hard) == saved_digest, f"{name}: hard image differs from {commit}'s"
     saved = frozen[f"{name}/soft"]
     assert soft.shape == saved.shape == (256, 256, 3)
     err = float(np.max(np.abs(soft - saved)))

@@ -127,7 +127,8 @@ def test_a_fits_programs_are_read_back_without_tracing(tmp_path, monkeypatch):
     monkeypatch.setattr(Problem, "_image", lambda self, *a: traced.append(1) or image(self, *a))
 
     def fit():
-        return solve(build_problem(scene, target, "kd,ks", "kd=0.4,ks=0.5", cache=False), max_steps=6)
+        problem = build_problem(scene, target, "kd,ks", "kd=0.4,ks=0.5", cache=False)
+        return solve(problem, max_steps=6)
 
     first = fit()
     stored = {p.name.split("-")[1] for p in (tmp_path / "programs").glob("fit-*.jaxexport")}
@@ -338,7 +339,7 @@ def test_exit_codes(argv, status, message, capsys, tmp_path, monkeypatch):
     ("diffgz", ["render", "--interp", "x"], 2, "invalid choice: 'x'"),
     ("diffgz", ["render", "no-such-scene.json"], 1, "cannot read scene file"),
 ])  # fmt: skip
-def test_processes_end_with_the_commands_status_and_all_their_output(module, argv, status, out, tmp_path):
+def test_processes_end_with_the_commands_status_and_output(module, argv, status, out, tmp_path):
     """``python -m diffgz`` and ``python -m fitting`` end by ``diffgz.cli.exit_with`` (no
     wait for JAX's clean-up): the status is the command's, and what it printed is there."""
     run = subprocess.run([sys.executable, "-m", module, *argv], capture_output=True, text=True, cwd=tmp_path,

@@ -23,7 +23,15 @@ from .binning import (
     count_pairs,
     padded_size,
 )
-from .fragments import LAYOUTS, Fragments, compact, count_rows, list_rows, no_fragments, rows_structure
+from .fragments import (
+    LAYOUTS,
+    Fragments,
+    compact,
+    count_rows,
+    list_rows,
+    no_fragments,
+    rows_structure,
+)
 from .hard import barycentrics, rasterize_hard
 from .soft import SoftSelection, rasterize_soft, select_soft, soft_fragments
 from .topk import select_top

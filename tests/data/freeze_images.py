@@ -1,6 +1,7 @@
 """Writes tests/data/frozen_images.npz: the six course scenes rendered by the code as it is,
 for tests/test_frozen.py to compare later code against: the hard float image's SHA-256
-(bit for bit) and the soft image itself (to 1e-6). Run from the project root, with the course data found (diffgz.data):
+(bit for bit) and the soft image itself (to 1e-6). Run from the project root, with the
+course data found (diffgz.data):
 
     python tests/data/freeze_images.py
 
@@ -36,7 +37,8 @@ def digest(image) -> str:
 
 
 def main():
-    commit = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True).stdout.strip()
+    git = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True)
+    commit = git.stdout.strip()
     arrays = {"commit": np.array(commit)}
     for name in NAMES:
         hard, arrays[f"{name}/soft"] = renders(name)
