@@ -45,8 +45,8 @@ def dispatch(parser, run, argv, name: str) -> int:
 def exit_with(main, argv=None):
     """End the process with ``main(argv)``'s exit status, as ``sys.exit`` would, but without
     waiting for JAX's own clean-up at exit (its backends and compiled programs freed one by
-    one: 0.2 to 0.6 s of a command's wall time on the 2-core machine, for nothing a command
-    line needs). Output is flushed first; every file a command writes is closed by then.
+    one: a tenth of a warm fit's wall time, for nothing a command line needs). Output is
+    flushed first; every file a command writes is closed by then.
     For the command lines' entry points only: a test calls ``main`` itself."""
     import os
 
