@@ -1,17 +1,19 @@
-"""Shared test helpers: where ../shared is, and small scenes built in code."""
+"""Shared fixtures: where the course's data are (``course``, which skips where they are
+absent), small scenes built in code (``triangle_scene``), the pure-JAX path, and the
+compilation cache the tests share. Tests take these as fixtures; nothing here is imported."""
 
 from __future__ import annotations
 
 import os
 import tempfile
 from pathlib import Path
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
-ROOT = Path(__file__).resolve().parents[1]
 
 # Compiled programs are shared across test processes (the command-line tests, the notebooks'
 # kernels) and test runs through JAX's persistent compilation cache, in the temporary folder
@@ -23,11 +25,25 @@ enable_compilation_cache()
 from diffgz import data  # noqa: E402
 from diffgz.defaults import DEFAULT_BACKGROUND  # noqa: E402
 
-# The course's data, found as everywhere else (diffgz.data); where they are absent, the paths
-# point where they would be and the tests that need them skip (require_shared).
-SHARED = data.shared_dir() or ROOT.parent / "shared"
-HW4 = SHARED / "hw4"
-SCENES = SHARED / "scenes"
+
+
+class Course(NamedTuple):
+    """The course's data folder (``root``) and its models and images (``hw4``) and scene
+    files (``scenes``)."""
+
+    root: Path
+    hw4: Path
+    scenes: Path
+
+
+@pytest.fixture(scope="session")
+def course() -> Course:
+    """The course's data, found as everywhere else (``diffgz.data``); the test skips, saying
+    where it looked, where they are absent."""
+    shared = data.shared_dir()
+    if shared is None:
+        pytest.skip(f"course data not found ({data.where_looked()})")
+    return Course(shared, shared / "hw4", shared / "scenes")
 
 
 @pytest.fixture(autouse=True, scope="module")
@@ -43,8 +59,8 @@ def _fresh_jax_caches():
 @pytest.fixture
 def pure_jax():
     """Runs the test on the rasterizer's pure-JAX path (as on a GPU, or without Numba)
-    instead of the compiled CPU kernels ((diffgz.raster.kernel)). The choice is made when tracing, so
-    JAX's caches are emptied before and after."""
+    instead of the compiled CPU kernels (``diffgz.raster.kernel``). The choice is made when
+    tracing, so JAX's caches are emptied before and after."""
     from diffgz.raster import kernel
 
     was = kernel.available
@@ -55,19 +71,14 @@ def pure_jax():
     jax.clear_caches()
 
 
-def require_shared():
-    if not (HW4 / "pot4.asc").is_file() or not SCENES.is_dir():
-        pytest.skip(f"course data not found ({data.where_looked()})")
-
-
 @pytest.fixture
-def shared():
-    require_shared()
-    return SHARED
+def triangle_scene():
+    """The builder ``make_triangle_scene``."""
+    return make_triangle_scene
 
 
-def triangle_scene(positions, normals=None, *, width=16, height=16, interp="normals",
-                   lights=True, dtype=jnp.float32, ks=0.3):
+def make_triangle_scene(positions, normals=None, *, width=16, height=16, interp="normals",
+                        lights=True, dtype=jnp.float32, ks=0.3):
     """A scene of given model-space triangles seen by an orthographic-like camera.
 
     Camera at (0, 0, -1000) looking down +z with a tiny FOV (w = 2 at z = 0), so that

@@ -7,7 +7,6 @@ import os
 
 import pytest
 
-from conftest import HW4, SCENES, require_shared
 from diffgz.asc import parse_asc, read_asc
 from diffgz.cli import main
 from diffgz.errors import InputFileError, SceneError
@@ -69,9 +68,8 @@ def test_asc_missing_file(tmp_path):
         read_asc(tmp_path / "nope.asc")
 
 
-def test_asc_parses_the_course_teapot():
-    require_shared()
-    mesh = read_asc(HW4 / "pot4.asc")
+def test_asc_parses_the_course_teapot(course):
+    mesh = read_asc(course.hw4 / "pot4.asc")
     assert mesh.positions.shape == mesh.normals.shape == (896, 3, 3)
     assert mesh.uvs.shape == (896, 3, 2)
     assert mesh.positions[0, 0].tolist() == [1.4, 2.25, 0.0]
@@ -133,9 +131,8 @@ def test_scene_missing_mesh_file(tmp_path):
         load_scene(path)
 
 
-def test_shared_scenes_load():
-    require_shared()
-    for path in sorted(SCENES.glob("*.json")):
+def test_shared_scenes_load(course):
+    for path in sorted(course.scenes.glob("*.json")):
         scene = load_scene(path)
         assert scene.width == scene.height == 256
         assert scene.lights.direction.shape == (3, 3)

@@ -2,20 +2,23 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import pytest
 
-from conftest import ROOT, SHARED, require_shared
 from diffgz import data
 
+ROOT = Path(__file__).resolve().parents[1]
 
-def test_the_course_data_are_found_from_the_project_and_from_a_notebook_folder(monkeypatch):
-    require_shared()
+
+def test_the_course_data_are_found_from_the_project_and_from_a_notebook_folder(monkeypatch, course):
+    shared = course.root
     monkeypatch.delenv(data.ENV, raising=False)
-    for cwd in (ROOT, ROOT / "notebooks", SHARED / "hw4"):
+    for cwd in (ROOT, ROOT / "notebooks", shared / "hw4"):
         monkeypatch.chdir(cwd)
-        assert data.shared_dir() == SHARED.resolve(), cwd
-    assert data.scene_file(data.TEAPOT) == SHARED.resolve() / "scenes" / "pot4.cam.p.json"
-    assert data.course_file("hw4", "pot4.cam.p.ppm") == SHARED.resolve() / "hw4" / "pot4.cam.p.ppm"
+        assert data.shared_dir() == shared.resolve(), cwd
+    assert data.scene_file(data.TEAPOT) == shared.resolve() / "scenes" / "pot4.cam.p.json"
+    assert data.course_file("hw4", "pot4.cam.p.ppm") == shared.resolve() / "hw4" / "pot4.cam.p.ppm"
     assert data.course_file("hw4", "no-such-file.ppm") is None
     scene, name = data.teapot_or_torus(64, "color")
     assert (scene.width, scene.height, scene.interp) == (64, 64, "color")
@@ -23,15 +26,16 @@ def test_the_course_data_are_found_from_the_project_and_from_a_notebook_folder(m
 
 
 def test_the_environment_variable_decides_and_an_empty_one_means_the_torus(monkeypatch, tmp_path):
+    shared = data.shared_dir()  # as found before the variable is set (None where absent)
     monkeypatch.setenv(data.ENV, str(tmp_path))
     assert data.shared_dir() is None and data.scene_file(data.TEAPOT) is None
     assert str(tmp_path) in data.where_looked()
     scene, name = data.teapot_or_torus(32)
     assert (scene.width, scene.height) == (32, 32)
     assert scene.mesh.positions.shape == (2304, 3, 3) and name.startswith("built-in torus")
-    if (SHARED / "hw4" / "pot4.asc").is_file():
-        monkeypatch.setenv(data.ENV, str(SHARED))
-        assert data.shared_dir() == SHARED.resolve()
+    if shared is not None:
+        monkeypatch.setenv(data.ENV, str(shared))
+        assert data.shared_dir() == shared.resolve()
 
 
 @pytest.mark.parametrize("missing", ["hw4/pot4.asc", "scenes"])

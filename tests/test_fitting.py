@@ -6,13 +6,13 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
+from pathlib import Path
 
 import equinox as eqx
 import numpy as np
 import pytest
 
 import diffgz
-from conftest import HW4, ROOT, SCENES, require_shared
 from diffgz.presets import default_scene
 import fitting.targets
 from fitting import FitError, build_problem, relative_error, solve, synthetic_target
@@ -23,15 +23,19 @@ from fitting.targets import decode
 REFERENCE_INIT = "kd=0.3,ks=0.8,ka=0.3,spec=5"
 
 
-def reference():
-    require_shared()
-    return diffgz.load_scene(SCENES / "pot4.cam.p.json"), HW4 / "pot4.cam.p.ppm"
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture
+def reference(course):
+    """The teapot pot4.cam.p and the course's 8-bit image of it."""
+    return diffgz.load_scene(course.scenes / "pot4.cam.p.json"), course.hw4 / "pot4.cam.p.ppm"
 
 
 @pytest.mark.slow
-def test_reference_material_fit():
+def test_reference_material_fit(reference):
     """The course's own 8-bit image, lights known: Ka, Kd, Ks, spec from far away."""
-    scene, target = reference()
+    scene, target = reference
     problem = build_problem(scene, target, "ka,kd,ks,spec", REFERENCE_INIT)
     result = solve(problem, "lm")
     m = result.params["material"]
@@ -63,8 +67,8 @@ def test_reference_material_fit():
 
 
 @pytest.mark.slow
-def test_reference_light_fit():
-    scene, target = reference()
+def test_reference_light_fit(reference):
+    scene, target = reference
     result = solve(build_problem(scene, target, "lights", "lights=0.5"), "lm")
     colors = [light["color"] for light in result.params["lights"]]
     np.testing.assert_allclose(colors, np.asarray(scene.lights.color), atol=0.01)
@@ -72,13 +76,13 @@ def test_reference_light_fit():
 
 
 @pytest.mark.slow
-def test_bin_centres_beat_the_naive_reading():
+def test_bin_centres_beat_the_naive_reading(reference):
     """The HW4 display's bin centre (16 v + 8) / 4095, not v / 255: the naive reading biases
     Ka by about 6% and Kd by about 0.4% on the reference image."""
     v = np.arange(256, dtype=np.uint8).reshape(16, 16, 1).repeat(3, -1)
     np.testing.assert_allclose(decode(v, "hw4").image, (16 * v.astype(float) + 8) / 4095)
     np.testing.assert_allclose(decode(v, "linear").image, v / 255.0)
-    scene, target = reference()
+    scene, target = reference
     fits = {enc: solve(build_problem(scene, target, "ka,kd", "ka=0.3,kd=0.3", encoding=enc), "lm", uncertainty=False)
             for enc in ("hw4", "linear")}  # fmt: skip
     err = {e: np.abs(np.asarray(r.params["material"]["kd"]) - 0.7).max() for e, r in fits.items()}
@@ -87,14 +91,15 @@ def test_bin_centres_beat_the_naive_reading():
     assert ka_err["hw4"] < 0.001 < 0.004 < ka_err["linear"]
 
 
-def small_teapot(size=96):
-    require_shared()
-    return diffgz.load_scene(SCENES / "pot4.cam.p.json").replace(width=size, height=size)
+@pytest.fixture
+def small_teapot(course):
+    """pot4.cam.p at 128 x 128."""
+    return diffgz.load_scene(course.scenes / "pot4.cam.p.json").replace(width=128, height=128)
 
 
 @pytest.mark.slow
-def test_noiseless_synthetic_recovery_with_the_gauge_fixed():
-    scene = small_teapot(128)
+def test_noiseless_synthetic_recovery_with_the_gauge_fixed(small_teapot):
+    scene = small_teapot
     target = synthetic_target(scene)
     problem = build_problem(scene, target, "kd,ks,spec,lights", "kd=0.4,ks=0.5,spec=10,lights=0.5", gauge="fix")
     assert problem.spec.held == ("light0",) and "light0" not in problem.spec.names
@@ -105,8 +110,8 @@ def test_noiseless_synthetic_recovery_with_the_gauge_fixed():
 
 
 @pytest.mark.slow
-def test_noisy_errors_lie_within_three_standard_errors():
-    scene = small_teapot(128)
+def test_noisy_errors_lie_within_three_standard_errors(small_teapot):
+    scene = small_teapot
     target = synthetic_target(scene, noise=1 / 255, seed=0)
     problem = build_problem(scene, target, "kd,ks,spec,lights", "kd=0.4,ks=0.5,spec=10,lights=0.5", gauge="fix")
     truth = problem.spec.q_of_scene(scene)
@@ -245,9 +250,8 @@ def run_cli(*args, cwd=None):
 
 
 @pytest.mark.slow
-def test_cli_fit_writes_the_result(tmp_path):
-    scene_path, target = (SCENES / "pot4.cam.p.json"), (HW4 / "pot4.cam.p.ppm")
-    require_shared()
+def test_cli_fit_writes_the_result(tmp_path, course):
+    scene_path, target = (course.scenes / "pot4.cam.p.json"), (course.hw4 / "pot4.cam.p.ppm")
     out = tmp_path / "result.json"
     p = run_cli("fit", str(scene_path), "--target", str(target), "--fit", "kd,ks,ka,spec", "--init", REFERENCE_INIT,
                 "--out", str(out))  # fmt: skip
@@ -280,13 +284,12 @@ def test_cli_fit_writes_the_result(tmp_path):
         (["--fit", "kd,ks,lights"], "not identifiable together", 2),
     ],
 )
-def test_cli_bad_input_is_one_line(tmp_path, args, message, status):
-    require_shared()
+def test_cli_bad_input_is_one_line(tmp_path, args, message, status, course):
     (tmp_path / "small.ppm").write_bytes(b"P6 8 8 255\n" + bytes(8 * 8 * 3))
     args = [a.format(tmp=tmp_path) for a in args]
     if "--target" not in args:
-        args += ["--target", str(HW4 / "pot4.cam.p.ppm")]
-    p = run_cli("fit", str(SCENES / "pot4.cam.p.json"), *args, "--out", str(tmp_path / "r.json"))
+        args += ["--target", str(course.hw4 / "pot4.cam.p.ppm")]
+    p = run_cli("fit", str(course.scenes / "pot4.cam.p.json"), *args, "--out", str(tmp_path / "r.json"))
     assert p.returncode == status, p.stdout + p.stderr
     lines = p.stderr.strip().splitlines()
     assert len(lines) == 1 and message in lines[0] and lines[0].startswith("fitting: error:")
@@ -343,11 +346,11 @@ TEAPOT_TRUTH = {"kd": 0.7, "ks": 0.3, "spec": 32.0}
 @pytest.mark.slow
 @pytest.mark.parametrize("fit, init", [("kd", "kd=0.01"), ("kd", "kd=0"), ("kd", "kd=1"), ("ks", "ks=0"),
                                        ("spec", "spec=1"), ("spec", "spec=1000")])  # fmt: skip
-def test_a_wrong_fit_never_says_converged(fit, init):
+def test_a_wrong_fit_never_says_converged(fit, init, reference):
     """The course's teapot image from far starts (issue 13's cases): a fit either reaches the
     truth or reports converged = False, with a reason; kd from 0.01 used to end at kd = 1 and
     say "converged"."""
-    scene, target = reference()
+    scene, target = reference
     problem = build_problem(scene, target, fit, init)
     result = solve(problem, "lm", uncertainty=False)
     value = np.asarray(result.params["material"][fit], float)
@@ -357,12 +360,12 @@ def test_a_wrong_fit_never_says_converged(fit, init):
         assert result.message.startswith(("not converged", "stopped")), result.message
 
 
-def test_noise_floor_and_the_bound_check():
+def test_noise_floor_and_the_bound_check(reference):
     """The quantisation noise of an 8-bit HW4 target is 16 / 4095 / sqrt(12) per channel; a
     component at an edge whose loss falls outwards is named; a float target has no floor."""
     from fitting.solvers import _pushing_out
 
-    scene, target = reference()
+    scene, target = reference
     problem = build_problem(scene, target, "kd", "kd=0.5")
     assert problem.noise_floor == pytest.approx(16 / 4095 / 12**0.5)
     float_problem = build_problem(scene, np.zeros((256, 256, 3)), "kd", "kd=0.5")
@@ -377,10 +380,10 @@ def test_noise_floor_and_the_bound_check():
     assert _pushing_out(spec, np.array([0.9, 0.5, 0.2]), np.array([-1.0, 1.0, 1.0])) is None  # none at an edge
 
 
-def test_start_points_cover_the_ranges():
+def test_start_points_cover_the_ranges(reference):
     from fitting.solvers import start_points
 
-    scene, target = reference()
+    scene, target = reference
     problem = build_problem(scene, target, "kd,spec", "kd=0.3,spec=5")
     points = start_points(problem, 9)
     assert len(points) == 9 and np.array_equal(points[0], problem.q0)
@@ -392,11 +395,11 @@ def test_start_points_cover_the_ranges():
 
 
 @pytest.mark.slow
-def test_cli_wrong_fit_exits_3_and_multistart_finds_the_answer(tmp_path):
+def test_cli_wrong_fit_exits_3_and_multistart_finds_the_answer(tmp_path, course):
     """The README's trap (kd from 0.01 ends at kd = 1) exits 3, says why and still writes
     its result; with --starts 4 the best start is the right answer, and it exits 0."""
-    require_shared()
-    common = [str(SCENES / "pot4.cam.p.json"), "--target", str(HW4 / "pot4.cam.p.ppm"), "--fit", "kd", "--quiet"]
+    scene_file, target = course.scenes / "pot4.cam.p.json", course.hw4 / "pot4.cam.p.ppm"
+    common = [str(scene_file), "--target", str(target), "--fit", "kd", "--quiet"]
     p = run_cli("fit", *common, "--init", "kd=0.01", "--out", str(tmp_path / "a.json"))
     assert p.returncode == 3, p.stdout + p.stderr
     assert "NOT CONVERGED" in p.stderr and "kd[r] = 1, kd[g] = 1, kd[b] = 1 at the edge of the range" in p.stderr

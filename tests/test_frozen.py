@@ -7,7 +7,6 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from conftest import require_shared
 
 from data.freeze_images import NAMES, OUT, digest, renders
 
@@ -21,8 +20,7 @@ def frozen():
 
 @pytest.mark.slow
 @pytest.mark.parametrize("name", NAMES)
-def test_images_are_those_of_the_frozen_code(name, frozen):
-    require_shared()
+def test_images_are_those_of_the_frozen_code(name, frozen, course):
     hard, soft = renders(name)
     commit = str(frozen["commit"])[:7]
     saved_digest = str(frozen[f"{name}/hard_sha256"])

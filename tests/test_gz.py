@@ -5,7 +5,6 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from conftest import HW4, SCENES, require_shared
 from diffgz.cli import main as cli_main
 from diffgz.course import application4, gz
 from diffgz.errors import GzError
@@ -13,21 +12,19 @@ from diffgz.errors import GzError
 
 @pytest.mark.slow
 @pytest.mark.parametrize("interp,scene", [("normals", "pot4.cam.p"), ("color", "pot4.cam.g")])
-def test_application4_replay_equals_cli_byte_for_byte(interp, scene, tmp_path):
-    require_shared()
+def test_application4_replay_equals_cli_byte_for_byte(interp, scene, tmp_path, course):
     app_out, cli_out = tmp_path / "output.ppm", tmp_path / "cli.ppm"
-    assert application4.main(["--asc", str(HW4 / "pot4.asc"), "-o", str(app_out), "--interp", interp]) == 0
-    assert cli_main(["render", str(SCENES / f"{scene}.json"), "-o", str(cli_out)]) == 0
+    assert application4.main(["--asc", str(course.hw4 / "pot4.asc"), "-o", str(app_out), "--interp", interp]) == 0
+    assert cli_main(["render", str(course.scenes / f"{scene}.json"), "-o", str(cli_out)]) == 0
     assert app_out.read_bytes() == cli_out.read_bytes()
 
 
 @pytest.mark.slow
-def test_application4_default_camera_equals_cli(tmp_path):
-    require_shared()
+def test_application4_default_camera_equals_cli(tmp_path, course):
     app_out, cli_out = tmp_path / "output.ppm", tmp_path / "cli.ppm"
-    args = ["--asc", str(HW4 / "pot4.asc"), "-o", str(app_out), "--default-camera"]
+    args = ["--asc", str(course.hw4 / "pot4.asc"), "-o", str(app_out), "--default-camera"]
     assert application4.main(args) == 0
-    assert cli_main(["render", str(SCENES / "pot4.p.json"), "-o", str(cli_out)]) == 0
+    assert cli_main(["render", str(course.scenes / "pot4.p.json"), "-o", str(cli_out)]) == 0
     assert app_out.read_bytes() == cli_out.read_bytes()
 
 

@@ -11,7 +11,6 @@ import numpy as np
 import pytest
 
 import diffgz
-from conftest import SCENES, require_shared
 from diffgz import raster
 from diffgz.raster import kernel
 from diffgz.presets import application4_scene, default_scene, torus
@@ -107,11 +106,10 @@ def test_zbuffer_matches_pure_jax_in_float64():
 
 
 @pytest.mark.slow
-def test_course_scenes_same_winners_and_candidates():
+def test_course_scenes_same_winners_and_candidates(course):
     """The six reference scenes: the same hard winners and the same soft candidates (K = 4,
     packed keys), hence the same images."""
-    require_shared()
-    for path in sorted(SCENES.glob("*.json")):
+    for path in sorted(course.scenes.glob("*.json")):
         scene = diffgz.load_scene(path)
         screen, in_front = screen_space(scene)
         size = (scene.width, scene.height)

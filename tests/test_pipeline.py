@@ -9,7 +9,6 @@ import numpy as np
 import pytest
 
 import diffgz
-from conftest import triangle_scene
 from diffgz.images import ctoi
 from diffgz.presets import default_scene
 from diffgz.pipeline import image_normals
@@ -61,7 +60,7 @@ def _square():
 
 
 @pytest.mark.slow
-def test_flat_mode_uses_first_vertex_normal():
+def test_flat_mode_uses_first_vertex_normal(triangle_scene):
     positions, normals = _square()
     scene = triangle_scene(positions, normals, interp="flat", width=24, height=24)
     frags = diffgz.rasterize(scene)
@@ -79,7 +78,7 @@ def test_flat_mode_uses_first_vertex_normal():
     assert np.abs(expected[0] - expected[1]).max() > 1e-2
 
 
-def test_flat_mode_without_lights_uses_rgb_color():
+def test_flat_mode_without_lights_uses_rgb_color(triangle_scene):
     positions, normals = _square()
     scene = triangle_scene(positions, normals, interp="flat", lights=False, width=24, height=24)
     colors = jnp.asarray([[0.9, 0.1, 0.2], [0.3, 0.8, 0.4]])
@@ -91,7 +90,7 @@ def test_flat_mode_without_lights_uses_rgb_color():
 
 
 @pytest.mark.slow
-def test_gouraud_interpolates_vertex_colours_and_phong_renormalises():
+def test_gouraud_interpolates_vertex_colours_and_phong_renormalises(triangle_scene):
     positions, normals = _square()
     gouraud = triangle_scene(positions, normals, interp="color", width=24, height=24)
     phong = triangle_scene(positions, normals, interp="normals", width=24, height=24)

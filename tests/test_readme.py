@@ -8,12 +8,11 @@ from pathlib import Path
 
 import pytest
 
-from conftest import ROOT, require_shared
+ROOT = Path(__file__).resolve().parents[1]
 
 
 @pytest.mark.slow
-def test_readme_python_example_runs(monkeypatch):
-    require_shared()
+def test_readme_python_example_runs(monkeypatch, course):
     text = (ROOT / "README.md").read_text()
     blocks = re.findall(r"```python\n(.*?)```", text, flags=re.S)
     assert blocks

@@ -5,7 +5,6 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from conftest import HW4, SCENES, require_shared
 from diffgz.cli import main
 from diffgz.images import read_ppm
 
@@ -16,13 +15,12 @@ ALLOWED = {"pot4.cam.p": 15, "pot4.cam.g": 20, "pot4.p": 60, "pot4.g": 60, "tri.
 
 @pytest.mark.slow
 @pytest.mark.parametrize("name", sorted(ALLOWED))
-def test_cli_render_matches_reference(name, tmp_path, capsys):
-    require_shared()
+def test_cli_render_matches_reference(name, tmp_path, capsys, course):
     out = tmp_path / "out.ppm"
-    assert main(["render", str(SCENES / f"{name}.json"), "-o", str(out)]) == 0
+    assert main(["render", str(course.scenes / f"{name}.json"), "-o", str(out)]) == 0
     assert str(out) in capsys.readouterr().out
     ours = read_ppm(out)
-    ref = read_ppm(HW4 / f"{name}.ppm")
+    ref = read_ppm(course.hw4 / f"{name}.ppm")
     assert ours.shape == ref.shape == (256, 256, 3)
 
     covered_ours = ~np.all(ours == BACKGROUND_8BIT, axis=-1)
@@ -37,21 +35,19 @@ def test_cli_render_matches_reference(name, tmp_path, capsys):
 
 
 @pytest.mark.slow
-def test_ppm_header_is_the_course_format(tmp_path):
-    require_shared()
+def test_ppm_header_is_the_course_format(tmp_path, course):
     out = tmp_path / "tri.ppm"
-    assert main(["render", str(SCENES / "tri.cam.g.json"), "-o", str(out)]) == 0
+    assert main(["render", str(course.scenes / "tri.cam.g.json"), "-o", str(out)]) == 0
     data = out.read_bytes()
     assert data.startswith(b"P6 256 256 255\n")
     assert len(data) == len(b"P6 256 256 255\n") + 256 * 256 * 3
 
 
 @pytest.mark.slow
-def test_cli_interp_override_gives_the_gouraud_reference(tmp_path):
-    require_shared()
+def test_cli_interp_override_gives_the_gouraud_reference(tmp_path, course):
     p, g = tmp_path / "p.ppm", tmp_path / "g.ppm"
-    assert main(["render", str(SCENES / "pot4.cam.p.json"), "--interp", "color", "-o", str(p)]) == 0
-    assert main(["render", str(SCENES / "pot4.cam.g.json"), "-o", str(g)]) == 0
+    assert main(["render", str(course.scenes / "pot4.cam.p.json"), "--interp", "color", "-o", str(p)]) == 0
+    assert main(["render", str(course.scenes / "pot4.cam.g.json"), "-o", str(g)]) == 0
     assert p.read_bytes() == g.read_bytes()
 
 

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 import diffgz
-from conftest import SCENES, require_shared
+from diffgz import data
 from diffgz.presets import default_scene
 from diffgz.scene import Camera, Lights, Material, Mesh, Scene
 
@@ -109,9 +109,8 @@ def _bad_fraction(soft, hard):
 
 @pytest.mark.slow
 @pytest.mark.parametrize("name", TEAPOTS)
-def test_soft_converges_to_hard_on_the_teapot(name):
-    require_shared()
-    scene = diffgz.load_scene(SCENES / f"{name}.json")
+def test_soft_converges_to_hard_on_the_teapot(name, course):
+    scene = diffgz.load_scene(course.scenes / f"{name}.json")
     hard = diffgz.render(scene)
     frags = diffgz.rasterize(scene, "soft", sigma=0.01, gamma=1e-4)
     soft = diffgz.shade(frags, scene)
@@ -120,9 +119,8 @@ def test_soft_converges_to_hard_on_the_teapot(name):
 
 
 @pytest.mark.slow
-def test_soft_error_decreases_monotonically_over_sigma():
-    require_shared()
-    scene = diffgz.load_scene(SCENES / "pot4.cam.p.json")
+def test_soft_error_decreases_monotonically_over_sigma(course):
+    scene = diffgz.load_scene(course.scenes / "pot4.cam.p.json")
     hard = np.asarray(diffgz.render(scene))
     errors, fractions = [], []
     for sigma in [2.0, 1.0, 0.5, 0.2, 0.1, 0.05, 0.02, 0.01]:
@@ -136,8 +134,8 @@ def test_soft_error_decreases_monotonically_over_sigma():
 
 def _scenes():
     scenes = [("default", default_scene(48, 48)), ("small", small_scene(jnp.float32))]
-    if (SCENES / "pot4.cam.p.json").is_file():
-        scenes += [(n, diffgz.load_scene(SCENES / f"{n}.json").replace(width=64, height=64))
+    if data.shared_dir() is not None:  # the course's scenes too, where they are found
+        scenes += [(n, diffgz.load_scene(data.scene_file(n)).replace(width=64, height=64))
                    for n in ["pot4.cam.p", "pot4.g", "tri.cam.g"]]  # fmt: skip
     return scenes
 
