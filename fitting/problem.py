@@ -14,6 +14,7 @@ import dataclasses
 from pathlib import Path
 
 import equinox as eqx
+import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -56,6 +57,9 @@ class Problem:
     encodings: tuple
     noises: tuple = ()  # each target's quantisation noise (``Target.noise``; None: unknown)
     mask: str = "all"  # the pixels that count: "all" or "foreground" (``build_problem``)
+    # ``compiled``'s programs, by everything that shapes them, so that later solves of this
+    # problem (and of its copies with another q0: --starts) reuse them
+    _programs: dict = dataclasses.field(default_factory=dict, repr=False, compare=False)
 
     @property
     def noise_floor(self) -> float | None:
@@ -72,12 +76,17 @@ class Problem:
 
     def compiled(self, name: str, fn, *args, key=()):
         """``diffgz.programs.compiled``: fn (which calls ``residual``) compiled for args like
-        ``args``, outputs flat, and kept on disk under a key that adds to ``key`` what shapes
-        the residual besides its arguments: the mode, sigma, gamma and K, the fitted fields
-        and this package's source."""
+        ``args``, outputs flat, once per problem (``_programs``) and kept on disk under a key
+        that adds to ``key`` what shapes the residual besides its arguments: the mode, sigma,
+        gamma and K, the fitted fields and this package's source."""
         problem = (self.mode, repr((self.sigma, self.gamma, self.K)), ",".join(self.spec.names),
                    repr(self.spec.held))  # fmt: skip
-        return programs.compiled(name, fn, *args, key=(*key, *problem), packages=(_SOURCE,))
+        leaves, treedef = jax.tree_util.tree_flatten(args)
+        mine = (name, *key, *problem, str(treedef), *(str(jax.typeof(a)) for a in leaves))
+        if mine not in self._programs:
+            self._programs[mine] = programs.compiled(name, fn, *args, key=(*key, *problem),
+                                                     packages=(_SOURCE,))  # fmt: skip
+        return self._programs[mine]
 
     def _image(self, scene, fragments, q):
         """A view's float image at q: its fixed raster re-shaded, or a soft render where the
@@ -225,13 +234,12 @@ def synthetic_target(
 
     from .targets import decode
 
-    if quantize and not noise:  # one kept program (``diffgz.programs``) from scene to display
-        def display_of(s):
-            return diffgz.display(diffgz.render(s, mode, **soft))
+    def render(s):
+        return diffgz.render(s, mode, **soft)
 
-        display = programs.run("target-display", display_of, scene, key=(mode, repr(sorted(soft.items()))))
-        return decode(to_8bit(np.asarray(display)), "hw4", "<synthetic 8-bit>")
-    image = np.asarray(diffgz.render(scene, mode, **soft), np.float64)
+    # The render's program is kept (``diffgz.programs``): a second run reads it back.
+    image = programs.run("target", render, scene, key=(mode, repr(sorted(soft.items()))))
+    image = np.asarray(image, np.float64)
     if noise:
         image = image + np.random.default_rng(seed).normal(0, noise, image.shape)
     if quantize:
