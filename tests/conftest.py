@@ -25,6 +25,22 @@ enable_compilation_cache()
 from diffgz import data  # noqa: E402
 from diffgz.defaults import DEFAULT_BACKGROUND  # noqa: E402
 
+# The notebooks repeat work that these test modules do (notebook 04 is the stability suite
+# and the stiff fits, notebook 03 the reference fit, notebook 01 the course's renders): the
+# modules run first and the notebooks last, so that the notebooks' kernels read those
+# programs back from the compilation cache. pytest-xdist hands each worker a contiguous run
+# of this order and steals from the end of a queue, so the modules lead the order.
+RUN_FIRST = ("test_stability.py", "test_fitting.py", "test_reference.py", "test_frozen.py")
+RUN_LAST = ("test_notebooks.py",)
+
+
+def pytest_collection_modifyitems(items):
+    def rank(item):
+        name = item.path.name
+        return 0 if name in RUN_FIRST else 2 if name in RUN_LAST else 1
+
+    items.sort(key=rank)  # stable: the order within each module is kept
+
 
 
 class Course(NamedTuple):
