@@ -15,7 +15,7 @@ _WHERE = {
     "Fragments": "raster", "compact": "raster",
     "display": "pipeline", "rasterize": "pipeline", "render": "pipeline", "shade": "pipeline",
     "Camera": "scene", "Lights": "scene", "Material": "scene", "Mesh": "scene", "Scene": "scene",
-    "load_scene": "scene", "scene_from_dict": "scene",
+    "load_scene": "scene", "make_scene": "scene", "scene_from_dict": "scene",
 }  # fmt: skip
 
 __all__ = ["DiffgzError", "GzError", "InputFileError", "SceneError", *_WHERE]

@@ -28,9 +28,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import pipeline
-from .defaults import DEFAULT_BACKGROUND
 from .progress import Progress
-from .scene import Camera, Lights, Material, Mesh, Scene
+from .scene import Lights, Material, Mesh, Scene, make_scene
 
 SIZE = 16
 T = 4
@@ -201,15 +200,20 @@ def build_scene(case: Case, dtype) -> Scene:
     f = lambda v: jnp.asarray(np.asarray(v, np.float64), dtype)  # noqa: E731
     (position, fov) = case.camera
     scale = np.diag([case.scale, case.scale, case.scale, 1.0])
-    return Scene(
-        mesh=Mesh(f(positions), f(normals)),
-        matrices=f(scale[None]),
-        camera=Camera(f(position), f([0, 0, 0]), f([0, 1, 0]), f(fov)),
+    # A Material as it is: Ks = 0 is a case too, and kept an array to compare its gradient.
+    material = Material(f([m["ka"]] * 3), f([m["kd"]] * 3), f([m["ks"]] * 3), f(m["spec"]))
+    return make_scene(
+        Mesh(f(positions), f(normals)),
+        camera=dict(position=position, lookat=(0, 0, 0), worldup=(0, 1, 0), fov=fov),
         lights=Lights(f(case.light_dir), f(case.light_color)),
-        ambient=f([0.2, 0.2, 0.2]),
-        material=Material(f([m["ka"]] * 3), f([m["kd"]] * 3), f([m["ks"]] * 3), f(m["spec"])),
-        width=SIZE, height=SIZE, interp="normals", background=DEFAULT_BACKGROUND,
-    )  # fmt: skip
+        ambient=(0.2, 0.2, 0.2),
+        material=material,
+        matrices=scale[None],
+        width=SIZE,
+        height=SIZE,
+        interp="normals",
+        dtype=dtype,
+    )
 
 
 def shading_params(scene: Scene) -> dict:

@@ -18,7 +18,7 @@ from .course.app4 import (
     APP4_MATERIAL,
     APP4_MATRICES,
 )
-from .scene import Camera, Lights, Mesh, Scene, material
+from .scene import Camera, Lights, Mesh, Scene, make_scene
 
 
 def torus(major=2.0, minor=0.8, n_major=48, n_minor=24, center=(0.0, 1.5, 0.0)):
@@ -48,18 +48,18 @@ def torus(major=2.0, minor=0.8, n_major=48, n_minor=24, center=(0.0, 1.5, 0.0)):
 
 def application4_scene(mesh: Mesh, width=256, height=256, interp="normals", dtype=jnp.float32):
     """A Scene with Application4's camera, matrices, lights, ambient light and material."""
-    f = lambda v: jnp.asarray(v, dtype)  # noqa: E731
-    return Scene(
-        mesh=mesh,
-        matrices=f(APP4_MATRICES),
-        camera=Camera(*(f(APP4_CAMERA[k]) for k in ("position", "lookat", "worldup", "fov"))),
-        lights=Lights(f([d for d, _ in APP4_LIGHTS]), f([c for _, c in APP4_LIGHTS])),
-        ambient=f(APP4_AMBIENT),
-        material=material(*(APP4_MATERIAL[k] for k in ("ka", "kd", "ks", "spec")), dtype=dtype),
+    return make_scene(
+        mesh,
+        camera=APP4_CAMERA,
+        lights=APP4_LIGHTS,
+        ambient=APP4_AMBIENT,
+        material=APP4_MATERIAL,
+        matrices=APP4_MATRICES,
         width=width,
         height=height,
         interp=interp,
         background=APP4_BACKGROUND,
+        dtype=dtype,
     )
 
 
@@ -114,13 +114,14 @@ def sphere_scene(n_lat=16, n_lon=32, width=256, height=256, dtype=jnp.float32) -
     to_image = np.asarray(Xiw(camera.position, camera.lookat, camera.worldup))[:3, :3]
     dirs = np.array([d for d, _ in PEERS_LIGHTS]) @ to_image.T
     dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
-    return Scene(
-        mesh=Mesh(f(positions), f(normals)),
-        matrices=jnp.zeros((0, 4, 4), dtype),
+    lights = Lights(f(dirs), f([c for _, c in PEERS_LIGHTS]))
+    material = {"ka": (0.1,) * 3, "kd": (0.7,) * 3, "ks": (0.3,) * 3, "spec": 32.0}
+    return make_scene(
+        Mesh(f(positions), f(normals)),
         camera=camera,
-        lights=Lights(f(dirs), f([c for _, c in PEERS_LIGHTS])),
-        ambient=f([1.0, 1.0, 1.0]),
-        material=material((0.1,) * 3, (0.7,) * 3, (0.3,) * 3, 32.0, dtype=dtype),
+        lights=lights,
+        ambient=(1.0, 1.0, 1.0),
+        material=material,
         width=width,
         height=height,
         interp="normals",

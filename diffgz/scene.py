@@ -26,6 +26,7 @@ import json
 import math
 import warnings
 from pathlib import Path
+from typing import Sequence
 
 import equinox as eqx
 import jax.numpy as jnp
@@ -135,6 +136,55 @@ def default_camera(dtype=jnp.float32) -> Camera:
         worldup=jnp.asarray(cam.DEFAULT_WORLDUP, dtype),
         fov=jnp.asarray(cam.DEFAULT_FOV, dtype),
     )
+
+
+_material = material  # the builder's keyword below shadows it
+
+
+def make_scene(mesh: Mesh, *, camera: Camera | dict | None = None, lights: Lights | Sequence = (),
+               ambient=(0.0, 0.0, 0.0), material: Material | dict | None = None, matrices=(),
+               width: int = 256, height: int = 256, interp: str = "flat",
+               background: tuple = DEFAULT_BACKGROUND, dtype=None) -> Scene:  # fmt: skip
+    """The one scene builder, with the defaults of a scene file (``scene_from_dict``) for
+    what is not given.
+
+    camera: a Camera or a dict of position, lookat, worldup and fov (degrees); none is the
+    Gz default camera. lights: a Lights, or (direction, color) pairs (directions towards the
+    light, image space); none is a scene without directional lights. ambient: the ambient
+    light's colour. material: a Material (used as it is), or a dict of ka, kd, ks and spec,
+    the missing ones from DEFAULT_MATERIAL and an all-zero ks left out (``material``).
+    matrices: (M, 4, 4) model matrices, applied after the camera's, none the identity.
+    interp: "flat", "color" or "normals". background: 12-bit RGB. dtype: the mesh's by
+    default; every number is converted to it. Bad sizes, modes and shapes raise SceneError.
+    Unlike a scene file, a flat scene without lights gets no flat colours (Application4's,
+    ``course.app4``) unless its mesh has them.
+    """
+    c = _Check("make_scene")
+    c.integer(width, "width", 1, MAX_RES)
+    c.integer(height, "height", 1, MAX_RES)
+    if interp not in INTERP_MODES:
+        c.fail("interp", f"expected one of {', '.join(map(repr, INTERP_MODES))}, got {interp!r}")
+    background = tuple(c.integer(v, f"background[{i}]", 0, 4095) for i, v in enumerate(background))
+    dtype = mesh.positions.dtype if dtype is None else dtype
+    f = lambda v: jnp.asarray(v, dtype)  # noqa: E731
+    if camera is None:
+        camera = default_camera(dtype)
+    elif isinstance(camera, dict):
+        camera = Camera(*(f(camera[k]) for k in ("position", "lookat", "worldup", "fov")))
+    if not isinstance(lights, Lights):
+        lights = list(lights)
+        lights = Lights(*(f([pair[i] for pair in lights]).reshape(-1, 3) for i in (0, 1)))
+    if not isinstance(material, Material):
+        m = {**DEFAULT_MATERIAL, **(material or {})}
+        material = _material(m["ka"], m["kd"], m["ks"], m["spec"], dtype)
+    matrices, ambient = f(matrices), f(ambient)
+    if matrices.size % 16 or ambient.shape != (3,) or lights.direction.shape != lights.color.shape:
+        c.fail("matrices, ambient or lights", f"expected (M, 4, 4) matrices, (3,) ambient and (L, 3) "
+               f"lights, got {matrices.shape}, {ambient.shape} and {lights.direction.shape}, "
+               f"{lights.color.shape}")  # fmt: skip
+    return Scene(mesh=mesh, matrices=matrices.reshape(-1, 4, 4), camera=camera, lights=lights,
+                 ambient=ambient, material=material, width=int(width), height=int(height),
+                 interp=interp, background=background)  # fmt: skip
 
 
 # ---------------------------------------------------------------------------- validation
@@ -279,13 +329,13 @@ def scene_from_dict(data, base_dir=".", source="<scene>", dtype=jnp.float32) -> 
     if interp == "flat" and lights.direction.shape[0] == 0:
         colors = jnp.asarray(application4_flat_colors(read.normals), dtype)
     mesh = Mesh(jnp.asarray(read.positions, dtype), jnp.asarray(read.normals, dtype), colors)
-    return Scene(
-        mesh=mesh,
-        matrices=matrices,
+    return make_scene(
+        mesh,
         camera=camera,
         lights=lights,
         ambient=ambient,
         material=mat,
+        matrices=matrices,
         width=width,
         height=height,
         interp=interp,

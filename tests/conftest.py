@@ -23,7 +23,6 @@ from diffgz.cache import enable_compilation_cache  # noqa: E402
 
 enable_compilation_cache()
 from diffgz import data  # noqa: E402
-from diffgz.defaults import DEFAULT_BACKGROUND  # noqa: E402
 
 # The notebooks repeat work that these test modules do (notebook 04 is the stability suite
 # and the stiff fits, notebook 03 the reference fit, notebook 01 the course's renders): the
@@ -100,7 +99,7 @@ def make_triangle_scene(positions, normals=None, *, width=16, height=16, interp=
     Camera at (0, 0, -1000) looking down +z with a tiny FOV (w = 2 at z = 0), so that
     model (x, y) in [-2, 2] fill the image almost affinely (y up).
     """
-    from diffgz.scene import Camera, Lights, Material, Mesh, Scene
+    from diffgz.scene import Lights, Material, Mesh, make_scene
 
     positions = jnp.asarray(positions, dtype)
     if normals is None:
@@ -109,15 +108,16 @@ def make_triangle_scene(positions, normals=None, *, width=16, height=16, interp=
     fov = float(2 * np.degrees(np.arctan(1 / 1000)))
     light_dirs = [[0.0, 0.0, -1.0], [0.7071, 0.0, -0.7071]] if lights else np.zeros((0, 3))
     light_cols = [[0.5, 0.5, 0.5], [0.3, 0.2, 0.1]] if lights else np.zeros((0, 3))
-    return Scene(
-        mesh=Mesh(positions, jnp.asarray(normals, dtype)),
-        matrices=jnp.zeros((0, 4, 4), dtype),
-        camera=Camera(f([0, 0, -1000]), f([0, 0, 0]), f([0, 1, 0]), f(fov)),
+    camera = dict(position=(0, 0, -1000), lookat=(0, 0, 0), worldup=(0, 1, 0), fov=fov)
+    # A Material as it is: ks = 0 stays an array (material() would leave it out).
+    material = Material(f([0.1] * 3), f([0.7] * 3), f([ks] * 3), f(8.0))
+    return make_scene(
+        Mesh(positions, jnp.asarray(normals, dtype)),
+        camera=camera,
         lights=Lights(f(light_dirs).reshape(-1, 3), f(light_cols).reshape(-1, 3)),
-        ambient=f([0.2, 0.2, 0.2]),
-        material=Material(f([0.1] * 3), f([0.7] * 3), f([ks] * 3), f(8.0)),
+        ambient=(0.2, 0.2, 0.2),
+        material=material,
         width=width,
         height=height,
         interp=interp,
-        background=DEFAULT_BACKGROUND,
     )

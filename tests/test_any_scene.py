@@ -14,7 +14,7 @@ import diffgz
 from diffgz import raster
 from diffgz.presets import application4_scene, sphere_scene, torus
 from diffgz.pipeline import screen_space
-from diffgz.scene import Camera, Lights, Mesh, Scene, material
+from diffgz.scene import Mesh, make_scene
 
 
 def _material_loss(scene, mode, target):
@@ -75,13 +75,13 @@ def _one_big_triangle(size):
     # A triangle far larger than the screen, in front of the default-like camera at -z.
     positions = f32([[[-50.0, -50.0, 0.0], [150.0, -50.0, 0.0], [-50.0, 150.0, 0.0]]])
     normals = jnp.broadcast_to(f32([0.0, 0.0, -1.0]), positions.shape)
-    return Scene(
-        mesh=Mesh(positions, normals),
-        matrices=jnp.zeros((0, 4, 4), jnp.float32),
-        camera=Camera(f32([0, 0, -10]), f32([0, 0, 0]), f32([0, 1, 0]), f32(40.0)),
-        lights=Lights(f32([[0.0, 0.0, -1.0]]), f32([[0.8, 0.7, 0.6]])),
-        ambient=f32([0.2, 0.2, 0.2]),
-        material=material([0.1] * 3, [0.7] * 3, [0.3] * 3, 8.0),
+    camera = dict(position=(0, 0, -10), lookat=(0, 0, 0), worldup=(0, 1, 0), fov=40.0)
+    return make_scene(
+        Mesh(positions, normals),
+        camera=camera,
+        lights=[((0.0, 0.0, -1.0), (0.8, 0.7, 0.6))],
+        ambient=(0.2, 0.2, 0.2),
+        material=dict(ka=[0.1] * 3, kd=[0.7] * 3, ks=[0.3] * 3, spec=8.0),
         width=size,
         height=size,
         interp="normals",

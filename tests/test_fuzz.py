@@ -19,14 +19,13 @@ from hypothesis import HealthCheck, given, note, settings  # noqa: E402
 from hypothesis import strategies as st  # noqa: E402
 
 import diffgz  # noqa: E402
-from diffgz.defaults import DEFAULT_BACKGROUND  # noqa: E402
-from diffgz.scene import Camera, Lights, Material, Mesh, Scene  # noqa: E402
+from diffgz.scene import Lights, Material, Mesh, make_scene  # noqa: E402
 
 T, SIZE, L = 6, 12, 2
 EXAMPLES = 1000
 
 
-def make_scene(seed, degenerate, zero_normal, zero_light, spec, fov, distance):
+def fuzz_scene(seed, degenerate, zero_normal, zero_light, spec, fov, distance):
     rng = np.random.default_rng(seed)
     p = rng.uniform(-2, 2, (T, 3, 3))
     if degenerate == "collinear":
@@ -53,15 +52,22 @@ def make_scene(seed, degenerate, zero_normal, zero_light, spec, fov, distance):
         direction[0] = 0
     f32 = lambda v: jnp.asarray(v, jnp.float32)  # noqa: E731
     scale = 1e-6 if degenerate == "huge" else 1.0
-    return Scene(
-        mesh=Mesh(f32(p), f32(n)),
-        matrices=f32(np.diag([scale, scale, scale, 1.0])[None]),
-        camera=Camera(f32(position), f32(rng.uniform(-0.5, 0.5, 3)), f32(up), f32(fov)),
-        lights=Lights(f32(direction), f32(rng.uniform(0, 10, (L, 3)))),
-        ambient=f32(rng.uniform(0, 1, 3)),
-        material=Material(f32(rng.uniform(0, 1, 3)), f32(rng.uniform(0, 1, 3)), f32(rng.uniform(0, 1, 3)), f32(spec)),
-        width=SIZE, height=SIZE, interp="normals", background=DEFAULT_BACKGROUND,
-    )  # fmt: skip
+    # Drawn in this order (the scenes depend on it); a Material as it is, with Ks an array.
+    camera = dict(position=position, lookat=rng.uniform(-0.5, 0.5, 3), worldup=up, fov=fov)
+    lights = Lights(f32(direction), f32(rng.uniform(0, 10, (L, 3))))
+    ambient = rng.uniform(0, 1, 3)
+    ka, kd, ks = (f32(rng.uniform(0, 1, 3)) for _ in range(3))
+    return make_scene(
+        Mesh(f32(p), f32(n)),
+        camera=camera,
+        lights=lights,
+        ambient=ambient,
+        material=Material(ka, kd, ks, f32(spec)),
+        matrices=np.diag([scale, scale, scale, 1.0])[None],
+        width=SIZE,
+        height=SIZE,
+        interp="normals",
+    )
 
 
 WEIGHTS = jnp.asarray(np.random.default_rng(1).uniform(0.5, 1.5, (SIZE, SIZE, 3)), jnp.float32)
@@ -98,9 +104,9 @@ def check(scene, sigma, gamma):
     log_gamma=st.floats(-6, 0),
 )
 def test_no_nan_or_inf_anywhere(seed, degenerate, zero_normal, zero_light, spec, fov, distance, log_sigma, log_gamma):
-    note(f"seed {seed}: make_scene({seed}, {degenerate!r}, {zero_normal}, {zero_light}, {spec}, {fov}, {distance}); "
+    note(f"seed {seed}: fuzz_scene({seed}, {degenerate!r}, {zero_normal}, {zero_light}, {spec}, {fov}, {distance}); "
          f"sigma 10^{log_sigma}, gamma 10^{log_gamma}")  # fmt: skip
-    scene = make_scene(seed, degenerate, zero_normal, zero_light, spec, fov, distance)
+    scene = fuzz_scene(seed, degenerate, zero_normal, zero_light, spec, fov, distance)
     result = check(scene, jnp.float32(10**log_sigma), jnp.float32(10**log_gamma))
     for mode, (image_ok, grad_ok) in result.items():
         assert bool(image_ok), f"{mode} image not finite (seed {seed})"
@@ -110,7 +116,7 @@ def test_no_nan_or_inf_anywhere(seed, degenerate, zero_normal, zero_light, spec,
 @pytest.mark.slow
 def test_the_check_can_fail():
     """The property is not vacuous: a NaN input is reported in both the image and gradient."""
-    scene = make_scene(0, "none", False, False, 32.0, 60.0, 10.0)
+    scene = fuzz_scene(0, "none", False, False, 32.0, 60.0, 10.0)
     nan = eqx.tree_at(lambda s: s.material.kd, scene, jnp.full(3, jnp.nan, jnp.float32))
     result = check(nan, jnp.float32(0.5), jnp.float32(0.01))
     assert not any(bool(a) and bool(b) for a, b in result.values())

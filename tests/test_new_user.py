@@ -389,3 +389,32 @@ def test_the_gauge_message_names_only_the_terms_the_scene_has():
     assert "ks" not in str(matte_error.value)
     with pytest.raises(FitError, match=r"\(kd, ks\) \* a"):
         build_problem(scene, synthetic_target(scene), "kd,ks,lights")
+
+
+def test_make_scene_fills_in_a_scene_files_defaults_and_checks_its_input(tmp_path):
+    from diffgz.presets import uv_sphere
+    from diffgz.scene import DEFAULT_MATERIAL, SceneError, make_scene
+
+    positions, normals = uv_sphere(4, 8)
+    mesh = diffgz.Mesh(jnp.asarray(positions, jnp.float32), jnp.asarray(normals, jnp.float32))
+    asc = tmp_path / "ball.asc"
+    asc.write_text("".join("triangle\n" + "".join(" ".join(f"{v!r}" for v in (*p, *n, 0.0, 0.0)) + "\n"
+                                                   for p, n in zip(tp, tn))  # fmt: skip
+                           for tp, tn in zip(positions.tolist(), normals.tolist())))
+    built = make_scene(mesh, width=20, height=12, interp="normals")
+    loaded = diffgz.scene_from_dict({"width": 20, "height": 12, "mesh": "ball.asc", "interp": "normals"}, tmp_path)
+    leaves = lambda s: jax.tree_util.tree_flatten(s)  # noqa: E731
+    (a, ta), (b, tb) = leaves(built), leaves(loaded)
+    assert ta == tb  # the same static fields: the background, no lights, no matrices
+    for x, y in zip(a, b):
+        np.testing.assert_allclose(np.asarray(x), np.asarray(y), rtol=1e-6, atol=1e-7)
+    np.testing.assert_array_equal(np.asarray(built.material.kd), np.float32(DEFAULT_MATERIAL["kd"]))
+    assert built.lights.direction.shape == (0, 3) and built.matrices.shape == (0, 4, 4)
+    lit = make_scene(mesh, lights=[((0, 0, -1), (1, 1, 1))], material={"ks": (0, 0, 0)}, dtype=jnp.float64)
+    assert lit.lights.color.shape == (1, 3) and lit.material.ks is None  # an all-zero Ks costs nothing
+    assert lit.dtype == jnp.float64 or not jax.config.jax_enable_x64  # float64 only where enabled
+    for bad, message in [(dict(width=0), "width: 0 is outside"), (dict(interp="phong"), "interp: expected"),
+                         (dict(background=(0, 0, 5000)), r"background\[2\]"),
+                         (dict(ambient=(1, 1)), "expected \\(M, 4, 4\\) matrices")]:  # fmt: skip
+        with pytest.raises(SceneError, match=message):
+            make_scene(mesh, **bad)

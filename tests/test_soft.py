@@ -12,7 +12,7 @@ import pytest
 import diffgz
 from diffgz import data
 from diffgz.presets import default_scene
-from diffgz.scene import Camera, Lights, Material, Mesh, Scene
+from diffgz.scene import Material, Mesh, make_scene
 
 TEAPOTS = ["pot4.cam.p", "pot4.cam.g", "pot4.p", "pot4.g"]
 
@@ -39,13 +39,13 @@ def small_scene(dtype):
     f = lambda v: jnp.asarray(v, dtype)  # noqa: E731
     c, s = np.cos(0.3), np.sin(0.3)
     rot = [[c, 0, s, 0.1], [0, 1, 0, -0.1], [-s, 0, c, 0.2], [0, 0, 0, 1]]
-    return Scene(
-        mesh=Mesh(f(p), f(n)),
-        matrices=f([rot]),
-        camera=Camera(f([0.4, 0.3, -6.0]), f([0.0, 0.0, 0.0]), f([0.05, 1.0, 0.0]), f(38.0)),
-        lights=Lights(f([[0.3, 0.4, -0.8], [-0.6, 0.1, -0.7]]), f([[0.6, 0.5, 0.4], [0.2, 0.3, 0.5]])),
-        ambient=f([0.2, 0.25, 0.3]),
-        material=Material(f([0.1, 0.15, 0.2]), f([0.5, 0.4, 0.3]), f([0.3, 0.2, 0.25]), f(6.0)),
+    return make_scene(
+        Mesh(f(p), f(n)),
+        camera=dict(position=(0.4, 0.3, -6.0), lookat=(0, 0, 0), worldup=(0.05, 1, 0), fov=38.0),
+        lights=[((0.3, 0.4, -0.8), (0.6, 0.5, 0.4)), ((-0.6, 0.1, -0.7), (0.2, 0.3, 0.5))],
+        ambient=(0.2, 0.25, 0.3),
+        material=dict(ka=(0.1, 0.15, 0.2), kd=(0.5, 0.4, 0.3), ks=(0.3, 0.2, 0.25), spec=6.0),
+        matrices=[rot],
         width=24,
         height=24,
         interp="normals",
@@ -68,26 +68,38 @@ PARAMETERS = {
 }
 
 
-@pytest.mark.slow
-@pytest.mark.parametrize("name", sorted(PARAMETERS))
-def test_gradient_matches_central_differences_float64(name):
+@pytest.fixture(scope="module")
+def float64_loss():
+    """sum(w * soft image) of small_scene in float64 as a function of every parameter in
+    PARAMETERS at once: one forward program and one gradient, shared by the checks below."""
     with jax.enable_x64(True):
         scene = small_scene(jnp.float64)
-        rng = np.random.default_rng(7)
-        pixel_weights = jnp.asarray(rng.normal(size=(24, 24, 3)))
+        pixel_weights = jnp.asarray(np.random.default_rng(7).normal(size=(24, 24, 3)))
         kw = dict(sigma=1.5, gamma=0.05, K=4)  # K = T: nothing truncated
-
-        def loss(s):
-            return jnp.sum(pixel_weights * diffgz.render(s, "soft", **kw))
-
-        where = PARAMETERS[name]
-        x0 = where(scene)
+        names = sorted(PARAMETERS)
 
         @jax.jit
-        def loss_at(x):
-            return loss(eqx.tree_at(where, scene, x))
+        def loss(xs):
+            s = eqx.tree_at(lambda s: [PARAMETERS[n](s) for n in names], scene, [xs[n] for n in names])
+            return jnp.sum(pixel_weights * diffgz.render(s, "soft", **kw))
 
-        grad = np.asarray(jax.grad(loss_at)(x0))
+        x0 = {n: PARAMETERS[n](scene) for n in names}
+        return loss, x0, jax.jit(jax.grad(loss))(x0)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", sorted(PARAMETERS))
+def test_gradient_matches_central_differences_float64(name, float64_loss):
+    loss, x_all, grad_all = float64_loss
+    with jax.enable_x64(True):
+        rng = np.random.default_rng(7)
+        rng.normal(size=(24, 24, 3))  # the pixel weights' draw (float64_loss), then the directions'
+        x0 = x_all[name]
+
+        def loss_at(x):
+            return loss({**x_all, name: x})
+
+        grad = np.asarray(grad_all[name])
         assert np.all(np.isfinite(grad)) and np.any(grad != 0)
         directions = [np.eye(x0.size)[i].reshape(x0.shape) for i in range(min(x0.size, 6))]
         if name == "matrix entry":

@@ -36,6 +36,7 @@ from ..scene import (
     Mesh,
     Scene,
     default_camera,
+    make_scene,
     material,
 )
 
@@ -373,18 +374,17 @@ def to_scene(render_: GzRender, dtype=jnp.float32) -> Scene:
     if interp == "flat" and not render_.lights:
         colors = f(np.asarray(render_.flatcolors, np.float32))
     mesh = Mesh(f(np.stack(render_.positions)), f(np.stack(render_.normals)), colors)
-    return Scene(
-        mesh=mesh,
-        matrices=f(np.asarray(render_.matrices, np.float64).reshape(-1, 4, 4)),
+    lights = Lights(*(f(np.asarray([getattr(l, k) for l in render_.lights]).reshape(-1, 3))
+                      for k in ("direction", "color")))  # fmt: skip
+    return make_scene(
+        mesh,
         camera=camera,
-        lights=Lights(
-            f(np.asarray([l.direction for l in render_.lights]).reshape(-1, 3)),
-            f(np.asarray([l.color for l in render_.lights]).reshape(-1, 3)),
-        ),
-        ambient=f(render_.ambientlight.color),
+        lights=lights,
+        ambient=render_.ambientlight.color,
         material=material(render_.Ka, render_.Kd, render_.Ks, render_.spec, dtype),
+        matrices=np.asarray(render_.matrices, np.float64),
         width=render_.display.xres,
         height=render_.display.yres,
         interp=interp,
-        background=tuple(render_.display.background),
+        background=render_.display.background,
     )
