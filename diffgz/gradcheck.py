@@ -308,22 +308,26 @@ class Suite:
         geometry = (np.asarray(scene.mesh.positions), np.asarray(scene.mesh.normals))
         names = [k for k in SHADING if k not in case.exclude]
         targets = [(k, None) for k in names] + ([("positions", 0)] if case.geometry and mode == "soft" else [])
-        out = {}
+        # Every +h and -h evaluation of every component in one batch, padded to one size for
+        # all cases (the unperturbed point): one compiled program per mode.
+        batch = 2 * (sum(v.size for v in p.values()) + geometry[0].size)
+        ps = {k: np.broadcast_to(v, (batch, *v.shape)).copy() for k, v in p.items()}
+        gs = [np.broadcast_to(g, (batch, *g.shape)).copy() for g in geometry]
+        row, where = 0, []
         for key, gi in targets:
             base = p[key] if gi is None else geometry[gi]
-            n = base.size
             steps = case.fd_step * np.maximum(np.abs(base.reshape(-1)), 1.0)  # s = 0 is excluded
-            deltas = np.zeros((2 * n, n))
-            for i in range(n):
-                deltas[2 * i, i], deltas[2 * i + 1, i] = steps[i], -steps[i]
-            ps = {k: np.broadcast_to(v, (2 * n, *v.shape)).copy() for k, v in p.items()}
-            gs = [np.broadcast_to(g, (2 * n, *g.shape)).copy() for g in geometry]
-            if gi is None:
-                ps[key] = ps[key] + deltas.reshape(2 * n, *base.shape)
-            else:
-                gs[gi] = gs[gi] + deltas.reshape(2 * n, *base.shape)
-            values = np.asarray(batched({k: jnp.asarray(v) for k, v in ps.items()}, tuple(jnp.asarray(g) for g in gs), scene, sigma, gamma))
-            out[key] = ((values[0::2] - values[1::2]) / (2 * steps)).reshape(base.shape)
+            rows = (ps[key] if gi is None else gs[gi]).reshape(batch, -1)
+            for i, step in enumerate(steps):
+                rows[row + 2 * i, i] += step
+                rows[row + 2 * i + 1, i] -= step
+            where.append((key, base.shape, row, steps))
+            row += 2 * base.size
+        values = np.asarray(batched({k: jnp.asarray(v) for k, v in ps.items()}, tuple(jnp.asarray(g) for g in gs), scene, sigma, gamma))
+        out = {}
+        for key, shape, row, steps in where:
+            pairs = values[row : row + 2 * steps.size]
+            out[key] = ((pairs[0::2] - pairs[1::2]) / (2 * steps)).reshape(shape)
         return out
 
     def compare(self, case, mode, grads):
