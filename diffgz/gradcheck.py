@@ -323,7 +323,8 @@ class Suite:
                 rows[row + 2 * i + 1, i] -= step
             where.append((key, base.shape, row, steps))
             row += 2 * base.size
-        values = np.asarray(batched({k: jnp.asarray(v) for k, v in ps.items()}, tuple(jnp.asarray(g) for g in gs), scene, sigma, gamma))
+        batch_p = {k: jnp.asarray(v) for k, v in ps.items()}
+        values = np.asarray(batched(batch_p, tuple(map(jnp.asarray, gs)), scene, sigma, gamma))
         out = {}
         for key, shape, row, steps in where:
             pairs = values[row : row + 2 * steps.size]
