@@ -24,6 +24,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+import numbers
 import warnings
 from pathlib import Path
 from typing import Sequence
@@ -160,8 +161,9 @@ def make_scene(mesh: Mesh, *, camera: Camera | dict | None = None, lights: Light
     ``course.app4``) unless its mesh has them.
     """
     c = _Check("make_scene")
-    c.integer(width, "width", 1, MAX_RES)
-    c.integer(height, "height", 1, MAX_RES)
+    # Any size the renderer can draw; MAX_RES is the course's limit for scene files.
+    c.integer(width, "width", 1, math.inf)
+    c.integer(height, "height", 1, math.inf)
     if interp not in INTERP_MODES:
         c.fail("interp", f"expected one of {', '.join(map(repr, INTERP_MODES))}, got {interp!r}")
     background = tuple(c.integer(v, f"background[{i}]", 0, 4095) for i, v in enumerate(background))
@@ -210,11 +212,12 @@ class _Check:
         return float(value)
 
     def integer(self, value, field, lo, hi):
-        if isinstance(value, bool) or not isinstance(value, int):
+        if isinstance(value, bool) or not isinstance(value, numbers.Integral):
             if isinstance(value, float) and value.is_integer():
                 value = int(value)
             else:
-                self.fail(field, f"expected an integer, got {json.dumps(value)}")
+                self.fail(field, f"expected an integer, got {json.dumps(value, default=repr)}")
+        value = int(value)  # a NumPy integer too (make_scene)
         if not lo <= value <= hi:
             self.fail(field, f"{value} is outside {lo}..{hi}")
         return value

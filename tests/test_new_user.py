@@ -413,7 +413,9 @@ def test_make_scene_fills_in_a_scene_files_defaults_and_checks_its_input(tmp_pat
     lit = make_scene(mesh, lights=[((0, 0, -1), (1, 1, 1))], material={"ks": (0, 0, 0)}, dtype=jnp.float64)
     assert lit.lights.color.shape == (1, 3) and lit.material.ks is None  # an all-zero Ks costs nothing
     assert lit.dtype == jnp.float64 or not jax.config.jax_enable_x64  # float64 only where enabled
+    assert make_scene(mesh, width=np.int64(2048), height=4).width == 2048  # past a file's 1024
     for bad, message in [(dict(width=0), "width: 0 is outside"), (dict(interp="phong"), "interp: expected"),
+                         (dict(height=2.5), "height: expected an integer, got 2.5"),
                          (dict(background=(0, 0, 5000)), r"background\[2\]"),
                          (dict(ambient=(1, 1)), "expected \\(M, 4, 4\\) matrices")]:  # fmt: skip
         with pytest.raises(SceneError, match=message):
