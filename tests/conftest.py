@@ -99,22 +99,21 @@ def make_triangle_scene(positions, normals=None, *, width=16, height=16, interp=
     Camera at (0, 0, -1000) looking down +z with a tiny FOV (w = 2 at z = 0), so that
     model (x, y) in [-2, 2] fill the image almost affinely (y up).
     """
-    from diffgz.scene import Lights, Material, Mesh, make_scene
+    from diffgz.scene import Material, Mesh, make_scene
 
     positions = jnp.asarray(positions, dtype)
     if normals is None:
         normals = jnp.broadcast_to(jnp.asarray([0.0, 0.0, -1.0], dtype), positions.shape)
     f = lambda v: jnp.asarray(v, dtype)  # noqa: E731
     fov = float(2 * np.degrees(np.arctan(1 / 1000)))
-    light_dirs = [[0.0, 0.0, -1.0], [0.7071, 0.0, -0.7071]] if lights else np.zeros((0, 3))
-    light_cols = [[0.5, 0.5, 0.5], [0.3, 0.2, 0.1]] if lights else np.zeros((0, 3))
+    pairs = [((0.0, 0.0, -1.0), (0.5, 0.5, 0.5)), ((0.7071, 0.0, -0.7071), (0.3, 0.2, 0.1))]
     camera = dict(position=(0, 0, -1000), lookat=(0, 0, 0), worldup=(0, 1, 0), fov=fov)
     # A Material as it is: ks = 0 stays an array (material() would leave it out).
     material = Material(f([0.1] * 3), f([0.7] * 3), f([ks] * 3), f(8.0))
     return make_scene(
         Mesh(positions, jnp.asarray(normals, dtype)),
         camera=camera,
-        lights=Lights(f(light_dirs).reshape(-1, 3), f(light_cols).reshape(-1, 3)),
+        lights=pairs if lights else (),
         ambient=(0.2, 0.2, 0.2),
         material=material,
         width=width,

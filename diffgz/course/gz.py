@@ -32,7 +32,6 @@ from ..scene import (
     MAX_LIGHTS,
     MAX_RES,
     Camera,
-    Lights,
     Mesh,
     Scene,
     default_camera,
@@ -374,12 +373,10 @@ def to_scene(render_: GzRender, dtype=jnp.float32) -> Scene:
     if interp == "flat" and not render_.lights:
         colors = f(np.asarray(render_.flatcolors, np.float32))
     mesh = Mesh(f(np.stack(render_.positions)), f(np.stack(render_.normals)), colors)
-    lights = Lights(*(f(np.asarray([getattr(l, k) for l in render_.lights]).reshape(-1, 3))
-                      for k in ("direction", "color")))  # fmt: skip
     return make_scene(
         mesh,
         camera=camera,
-        lights=lights,
+        lights=[(light.direction, light.color) for light in render_.lights],
         ambient=render_.ambientlight.color,
         material=material(render_.Ka, render_.Kd, render_.Ks, render_.spec, dtype),
         matrices=np.asarray(render_.matrices, np.float64),
