@@ -11,7 +11,13 @@ from __future__ import annotations
 import jax.numpy as jnp
 from jaxtyping import Array, Float
 
-from .safe import materialized, materialized_gradient, safe_normalize_components, safe_pow
+from .safe import (
+    materialized,
+    materialized_gradient,
+    safe_normalize_components,
+    safe_pow,
+    smooth_normalize_components,
+)
 
 EYE = (0.0, 0.0, -1.0)
 
@@ -117,7 +123,17 @@ def shade_vertices(normals_image, material, lights, ambient, sign_width=None):
     )
 
 
-def renormalize(N):
+def renormalize(N, width=None):
     """Phong: interpolated normals are re-normalised at every pixel before shading. N: the
-    three components (arrays of one shape), returned as such."""
-    return safe_normalize_components(N)
+    three components (arrays of one shape), returned as such.
+
+    width (soft mode's ``sign_width``; None: exactly N / |N|): N / s(|N|) with s(r) = r for
+    r >= width and (r^2 + width^2) / (2 width) below (C1 at r = width). Interpolated between
+    nearly opposite vertex normals (the course's teapot has such triangles at its poles),
+    N passes close to 0 and N / |N| turns over within |N| of it: where N = 0 exactly the
+    direction jumps. Below the width the normal instead shortens smoothly to 0, which the
+    sign rule weighs as facing neither the light nor the eye; at or above it nothing
+    changes, and as the width goes to 0 this goes to N / |N|."""
+    if width is None:
+        return safe_normalize_components(N)
+    return smooth_normalize_components(N, width)

@@ -193,7 +193,8 @@ def _shade(fragments: Fragments, scene: Scene) -> jax.Array:
         fragment_colors = interpolate(shade_vertices(N, *light), fragments)
     else:
         # Materialised: XLA would redo the gather and normalisation in every light and channel.
-        N_pixel = materialized(jnp.stack(renormalize(interpolate_channels(N, fragments)), axis=-1))
+        N_pixel = renormalize(interpolate_channels(N, fragments), fragments.sign_width)
+        N_pixel = materialized(jnp.stack(N_pixel, axis=-1))
         fragment_colors = shade_vertices(N_pixel, *light)
     return compose(fragment_colors, fragments, background)
 

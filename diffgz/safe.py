@@ -37,6 +37,18 @@ def safe_normalize_components(xyz):
     return [x * inv, y * inv, z * inv]
 
 
+def smooth_normalize_components(xyz, width):
+    """xyz / s(|xyz|), s(r) = r for r >= width (exactly ``safe_normalize_components``) and
+    (r^2 + width^2) / (2 width) below, C1 at r = width: a vector shorter than width
+    shortens smoothly to 0 instead of turning over as it passes 0. width > 0 (1 is used
+    where it is not)."""
+    x, y, z = xyz
+    squared = x * x + y * y + z * z
+    w = jnp.where(width > 0, width, 1)
+    inv = jnp.where(squared >= w * w, _inverse_length(squared), 2 * w / (squared + w * w))
+    return [x * inv, y * inv, z * inv]
+
+
 @jax.custom_jvp
 def safe_pow(base, exponent):
     """base ** exponent for base in [0, 1] and exponent >= 0, as C's powf: 0 ** 0 = 1.

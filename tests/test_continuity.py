@@ -135,6 +135,37 @@ def test_smoothed_sign_rule_is_continuous_where_a_light_switches(sweep):
         assert soft <= 40 * 1e-4, soft
 
 
+def test_smoothed_renormalisation_is_continuous_where_the_normal_passes_zero():
+    """A Phong normal interpolated between nearly opposite vertex normals passes close to 0
+    (the teapot's poles): n(t) = t u + delta v. N / |N| turns from -u through v to u within
+    delta of t = 0, a spike of full height however small delta is (at delta = 0, a jump:
+    no direction at all). Soft shading's renormalisation (``lighting.renormalize`` with a
+    width) shortens n to 0 instead, so the colour changes by O(step / width); at |n| >= the
+    width it is N / |N| bit for bit, and its gradient is finite at n = 0."""
+    from diffgz.lighting import renormalize
+
+    with jax.enable_x64(True):
+        t = jnp.linspace(-0.3, 0.3, 6001)  # steps of 1e-4
+        u, v = jnp.asarray([0.0, 0.6, -0.8]), jnp.asarray([0.8, 0.0, -0.6])
+        n = t[:, None] * u + 1e-9 * v
+        w = 0.05
+        L = (0.6, 0.0, -0.8)
+
+        def colour(n, width):
+            N = jnp.stack(renormalize([n[..., 0], n[..., 1], n[..., 2]], width), -1)
+            return _lit(N, L, w)  # the sign rule smoothed in both, so only the normal differs
+
+        exact, smooth = (np.abs(np.diff(np.asarray(colour(n, width)), axis=0)).max() for width in (None, w))
+        assert exact > 0.1  # the spike (what this test would see without the smoothing)
+        # Lipschitz: |dN/dn| <= 2 / w, so d colour / dt <= 2 |u| / w * (that of a unit normal, ~30).
+        assert smooth <= 2 / w * 30 * 1e-4, smooth
+        far = np.asarray(jnp.abs(t) > 1.001 * w)  # (at |n| = w both forms agree to rounding)
+        np.testing.assert_array_equal(np.asarray(colour(n, w))[far], np.asarray(colour(n, None))[far])
+        np.testing.assert_allclose(np.asarray(colour(jnp.zeros((1, 3)), w)), 0.1)  # ambient only
+        grad = jax.grad(lambda n: jnp.sum(colour(n, w)))(jnp.zeros((1, 3)))
+        assert np.all(np.isfinite(np.asarray(grad)))
+
+
 @pytest.mark.slow
 def test_smoothed_sign_rule_is_the_rule_away_from_its_boundaries():
     """Where |N.L| and |N.E| are at least the width for every light, the smoothed rule is the

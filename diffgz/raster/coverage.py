@@ -63,9 +63,13 @@ a quantum / FADE in their coverage (float64 keys are exact). Soft fragments carr
 SIGN_WIDTH gamma as their ``sign_width``: shading smooths the lighting's sign rule over
 |N.L|, |N.E| below it (``lighting.sign_gate``), where the hard rule switches a light off
 with a jump. Coverage has compact support, so there is no jump at its reach, and binning
-never cuts off a triangle whose coverage of a pixel is above 0. Steep but continuous:
-Phong normals interpolated between nearly opposite vertex normals (the course's teapot has
-such triangles) are re-normalised from a short vector, and turn fast there.
+never cuts off a triangle whose coverage of a pixel is above 0. Phong normals interpolated
+between nearly opposite vertex normals (the course's teapot has such triangles at its
+poles) pass close to 0, where N / |N| turns over (and has no direction at 0 itself); soft
+fragments' sign_width also smooths that (``lighting.renormalize``: below it the normal
+shortens to 0). Steep but continuous: on a sliver (the teapot's lid knob has triangles
+with an edge of 0.006 pixels between opposite normals) the interpolation point crosses
+the sliver within a fraction of its width, so its shading changes that fast.
 
 Kinks (continuous, one-sided derivatives): d where the nearest edge changes (its gradient at d = 0
 exactly is 0), the clipped barycentrics where a clip starts, min(1, .) in T and alpha, and
