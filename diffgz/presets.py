@@ -18,7 +18,7 @@ from .course.app4 import (
     APP4_MATERIAL,
     APP4_MATRICES,
 )
-from .scene import Camera, Lights, Mesh, Scene, make_scene
+from .scene import Camera, Lights, Mesh, Scene, as_array, make_scene
 
 
 def torus(major=2.0, minor=0.8, n_major=48, n_minor=24, center=(0.0, 1.5, 0.0)):
@@ -66,7 +66,7 @@ def application4_scene(mesh: Mesh, width=256, height=256, interp="normals", dtyp
 def default_scene(width=256, height=256, interp="normals", dtype=jnp.float32) -> Scene:
     """The built-in scene: a generated torus under Application4's conventions."""
     positions, normals = torus()
-    mesh = Mesh(jnp.asarray(positions, dtype), jnp.asarray(normals, dtype))
+    mesh = Mesh(as_array(positions, dtype), as_array(normals, dtype))
     return application4_scene(mesh, width, height, interp, dtype)
 
 
@@ -109,7 +109,7 @@ def sphere_scene(n_lat=16, n_lon=32, width=256, height=256, dtype=jnp.float32) -
     from .camera import Xiw
 
     positions, normals = uv_sphere(n_lat, n_lon)
-    f = lambda v: jnp.asarray(v, dtype)  # noqa: E731
+    f = lambda v: as_array(v, dtype)  # noqa: E731
     camera = Camera(f([0, 0, 3]), f([0, 0, 0]), f([0, 1, 0]), f(6.60))
     to_image = np.asarray(Xiw(camera.position, camera.lookat, camera.worldup))[:3, :3]
     dirs = np.array([d for d, _ in PEERS_LIGHTS]) @ to_image.T

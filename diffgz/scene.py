@@ -30,6 +30,7 @@ from pathlib import Path
 from typing import Sequence
 
 import equinox as eqx
+import jax
 import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float
@@ -65,13 +66,13 @@ class Mesh(eqx.Module):
         fan-triangulated) and per-vertex normals (V, 3); with none, each vertex gets the
         area-weighted normal of the triangles around it (``meshes.area_weighted_normals``)."""
         m = mesh_from_arrays(vertices, faces, normals)
-        return cls(jnp.asarray(m.positions, dtype), jnp.asarray(m.normals, dtype))
+        return cls(as_array(m.positions, dtype), as_array(m.normals, dtype))
 
     @classmethod
     def load(cls, path, dtype=jnp.float32) -> "Mesh":
         """A mesh from an .asc, .obj or .ply file (``meshes.load_mesh``)."""
         m = load_mesh(path)
-        return cls(jnp.asarray(m.positions, dtype), jnp.asarray(m.normals, dtype))
+        return cls(as_array(m.positions, dtype), as_array(m.normals, dtype))
 
 
 class Camera(eqx.Module):
@@ -104,8 +105,8 @@ class Material(eqx.Module):
 
 def material(ka, kd, ks, spec, dtype=jnp.float32) -> Material:
     """A Material; an all-zero Ks is left out (ks = None), so it costs nothing."""
-    ks = None if not np.any(np.asarray(ks)) else jnp.asarray(ks, dtype)
-    return Material(jnp.asarray(ka, dtype), jnp.asarray(kd, dtype), ks, jnp.asarray(spec, dtype))
+    ks = None if not np.any(np.asarray(ks)) else as_array(ks, dtype)
+    return Material(as_array(ka, dtype), as_array(kd, dtype), ks, as_array(spec, dtype))
 
 
 class Scene(eqx.Module):
@@ -130,12 +131,28 @@ class Scene(eqx.Module):
         return dataclasses.replace(self, **fields)
 
 
+def as_array(value, dtype) -> jax.Array:
+    """``jnp.asarray(value, dtype)``, converted on the host (numpy) and copied to the device
+    (``jax.device_put``) where value is not a JAX array. Outside jit, ``jnp.asarray`` of host
+    data runs an XLA program compiled for each shape and dtype (a conversion, or an identity
+    ``lax.stage``: tens of milliseconds each, much of a warm command's set-up); numpy and a
+    copy run none. The same rounding (to nearest) either way. Traced values and JAX arrays
+    go to ``jnp.asarray``."""
+    if isinstance(value, jax.Array):
+        return jnp.asarray(value, dtype)
+    try:
+        host = np.asarray(value, dtype=dtype)
+    except TypeError:  # a sequence holding tracers
+        return jnp.asarray(value, dtype)
+    return jax.device_put(host)
+
+
 def default_camera(dtype=jnp.float32) -> Camera:
     return Camera(
-        position=jnp.asarray(cam.DEFAULT_POSITION, dtype),
-        lookat=jnp.asarray(cam.DEFAULT_LOOKAT, dtype),
-        worldup=jnp.asarray(cam.DEFAULT_WORLDUP, dtype),
-        fov=jnp.asarray(cam.DEFAULT_FOV, dtype),
+        position=as_array(cam.DEFAULT_POSITION, dtype),
+        lookat=as_array(cam.DEFAULT_LOOKAT, dtype),
+        worldup=as_array(cam.DEFAULT_WORLDUP, dtype),
+        fov=as_array(cam.DEFAULT_FOV, dtype),
     )
 
 
@@ -168,7 +185,7 @@ def make_scene(mesh: Mesh, *, camera: Camera | dict | None = None, lights: Light
         c.fail("interp", f"expected one of {', '.join(map(repr, INTERP_MODES))}, got {interp!r}")
     background = tuple(c.integer(v, f"background[{i}]", 0, 4095) for i, v in enumerate(background))
     dtype = mesh.positions.dtype if dtype is None else dtype
-    f = lambda v: jnp.asarray(v, dtype)  # noqa: E731
+    f = lambda v: as_array(v, dtype)  # noqa: E731
     if camera is None:
         camera = default_camera(dtype)
     elif isinstance(camera, dict):
@@ -272,7 +289,7 @@ def scene_from_dict(data, base_dir=".", source="<scene>", dtype=jnp.float32) -> 
             np.linalg.norm(worldup) + 1e-300
         ):
             c.fail("camera.worldup", "is zero or parallel to the view direction")
-        camera = Camera(*(jnp.asarray(v, dtype) for v in (position, lookat, worldup, fov)))
+        camera = Camera(*(as_array(v, dtype) for v in (position, lookat, worldup, fov)))
     else:
         camera = default_camera(dtype)
 
@@ -288,7 +305,7 @@ def scene_from_dict(data, base_dir=".", source="<scene>", dtype=jnp.float32) -> 
         if not isinstance(m, list) or len(m) != 4:
             c.fail(f"matrices[{k}]", f"expected 4 rows of 4 numbers, got {json.dumps(m)}")
         mats.append([c.vector(row, f"matrices[{k}][{r}]", 4) for r, row in enumerate(m)])
-    matrices = jnp.asarray(np.array(mats, np.float64).reshape(-1, 4, 4), dtype)
+    matrices = as_array(np.array(mats, np.float64).reshape(-1, 4, 4), dtype)
 
     lights = data.get("lights", [])
     if not isinstance(lights, list):
@@ -301,10 +318,10 @@ def scene_from_dict(data, base_dir=".", source="<scene>", dtype=jnp.float32) -> 
         dirs.append(c.vector(light["direction"], f"lights[{k}].direction"))
         cols.append(c.vector(light["color"], f"lights[{k}].color", lo=0))
     lights = Lights(
-        direction=jnp.asarray(np.array(dirs, np.float64).reshape(-1, 3), dtype),
-        color=jnp.asarray(np.array(cols, np.float64).reshape(-1, 3), dtype),
+        direction=as_array(np.array(dirs, np.float64).reshape(-1, 3), dtype),
+        color=as_array(np.array(cols, np.float64).reshape(-1, 3), dtype),
     )
-    ambient = jnp.asarray(c.vector(data.get("ambient", [0, 0, 0]), "ambient", lo=0), dtype)
+    ambient = as_array(c.vector(data.get("ambient", [0, 0, 0]), "ambient", lo=0), dtype)
 
     md = dict(DEFAULT_MATERIAL)
     md.update(c.obj(data.get("material", {}), "material", ("ka", "kd", "ks", "spec")))
@@ -330,8 +347,8 @@ def scene_from_dict(data, base_dir=".", source="<scene>", dtype=jnp.float32) -> 
         warnings.warn(f"{mesh_path}: the mesh has no vertex normals; using area-weighted ones", stacklevel=2)
     colors = None
     if interp == "flat" and lights.direction.shape[0] == 0:
-        colors = jnp.asarray(application4_flat_colors(read.normals), dtype)
-    mesh = Mesh(jnp.asarray(read.positions, dtype), jnp.asarray(read.normals, dtype), colors)
+        colors = as_array(application4_flat_colors(read.normals), dtype)
+    mesh = Mesh(as_array(read.positions, dtype), as_array(read.normals, dtype), colors)
     return make_scene(
         mesh,
         camera=camera,

@@ -168,12 +168,12 @@ def _write_scene(path: Path, problem, result, scene, scene_file) -> Path:
     .asc written beside it. A multi-view fit writes its first view's scene."""
     import os
 
-    import jax.numpy as jnp
+    import numpy as np
 
     from diffgz.asc import write_asc
     from diffgz.scene import scene_to_dict
 
-    fitted = problem.spec.apply(scene, jnp.asarray(result.q, scene.dtype))
+    fitted = problem.spec.apply(scene, np.asarray(result.q, float))  # host values: no eager JAX
     if scene_file is None:
         mesh = write_asc(path.with_name(path.name.replace(".scene.json", ".mesh.asc")),
                          fitted.mesh.positions, fitted.mesh.normals)  # fmt: skip

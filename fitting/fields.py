@@ -14,8 +14,8 @@ from __future__ import annotations
 import dataclasses
 import re
 
-import jax.numpy as jnp
 import numpy as np
+from diffgz.scene import as_array
 
 from . import bijectors as bj
 
@@ -113,7 +113,7 @@ class Field:
         chain, row = self._where()
         parent = scene if len(chain) == 1 else getattr(scene, chain[0])
         current = getattr(parent, chain[-1])
-        value = jnp.asarray(value, scene.dtype)
+        value = as_array(value, scene.dtype)
         if row is not None:
             value = current.at[row].set(value)
         parent = dataclasses.replace(parent, **{chain[-1]: value})

@@ -22,7 +22,7 @@ import diffgz
 from diffgz import programs
 from diffgz.cache import enable_compilation_cache
 from diffgz.defaults import DEFAULT_GAMMA, DEFAULT_K, DEFAULT_SIGMA
-from diffgz.scene import Scene
+from diffgz.scene import Scene, as_array
 
 from .errors import FitArgumentError, FitError
 from .params import ParamSpec, make_spec, parse_init
@@ -72,7 +72,7 @@ class Problem:
     @property
     def n_residuals(self) -> int:
         """Residuals that count (mask pixels x 3)."""
-        return int(sum(float(jnp.sum(m)) for m in self.data.masks) * 3)
+        return int(sum(float(np.sum(np.asarray(m))) for m in self.data.masks) * 3)
 
     def compiled(self, name: str, fn, *args, key=()):
         """``diffgz.programs.compiled``: fn (which calls ``residual``) compiled for args like
@@ -104,7 +104,7 @@ class Problem:
 
     def render(self, q, view: int = 0):
         """The float image of a view at q (for display), compiled once per problem shape."""
-        q = jnp.asarray(q, self.data.scenes[view].dtype)
+        q = as_array(q, self.data.scenes[view].dtype)
 
         def image(q, d):
             return self._image(d.scenes[view], d.fragments[view], q)
@@ -179,8 +179,8 @@ def build_problem(
         if not covered.any():
             raise FitError(f"{t.source}: the foreground mask is empty (no triangle on screen)")
         frags.append(f)
-        images.append(jnp.asarray(t.image, dtype))
-        masks.append(jnp.asarray(covered[..., None], dtype))
+        images.append(as_array(t.image, dtype))
+        masks.append(as_array(covered[..., None], dtype))
     data = Data(tuple(scenes), tuple(frags), tuple(images), tuple(masks))
     return Problem(spec, data, q0, mode, sigma, gamma, K,
                    tuple(t.source for t in targets), tuple(t.encoding for t in targets),
@@ -243,6 +243,6 @@ def synthetic_target(
     if noise:
         image = image + np.random.default_rng(seed).normal(0, noise, image.shape)
     if quantize:
-        display = np.asarray(diffgz.display(jnp.asarray(image, scene.dtype)))
+        display = np.asarray(diffgz.display(as_array(image, scene.dtype)))
         return decode(to_8bit(display), "hw4", "<synthetic 8-bit>")
     return Target(image, "<synthetic>" if not noise else f"<synthetic, noise {noise:g}>", "float", None)

@@ -25,6 +25,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import optimistix as optx
+from diffgz.scene import as_array
 
 from .errors import FitArgumentError, FitError
 from . import bijectors
@@ -174,7 +175,7 @@ def solve(
         return (residual_u(u, d) if solver in LEAST_SQUARES else loss_of(u, d)), None
 
     tags = frozenset()
-    u0 = jnp.asarray(spec.u_of_q(problem.q0), dtype)
+    u0 = as_array(spec.u_of_q(problem.q0), dtype)
 
     def init(u, d):
         f_struct, aux_struct = jax.eval_shape(fn, u, d)
@@ -213,18 +214,19 @@ def solve(
     message, converged = f"stopped after max_steps = {max_steps} steps without meeting rtol/atol", False
     t_start = time.perf_counter()
     it = 0
+    q_at_u = None  # q of the last accepted step's u, as its program computed it
     try:
         for it in range(1, max_steps + 1):
             out = step_c(u, state, data)
             u_new, state, (done, code, loss, q) = out[0], out[1 : 1 + n_state], out[1 + n_state :]
             loss = float(loss)
             elapsed = time.perf_counter() - t_start
-            if not math.isfinite(loss) or not bool(jnp.all(jnp.isfinite(u_new))):
+            if not math.isfinite(loss) or not np.all(np.isfinite(np.asarray(u_new))):
                 message = f"stopped at iteration {it}: the loss became non-finite; returning the last finite iterate"
                 it -= 1
                 break
-            u = u_new
-            history.append(entry(it, elapsed, loss, q=np.asarray(q, float)))
+            u, q_at_u = u_new, np.asarray(q, float)
+            history.append(entry(it, elapsed, loss, q=q_at_u))
             report(history[-1])
             if solver in LEAST_SQUARES and _stalled(history, rtol):
                 converged = True
@@ -240,7 +242,8 @@ def solve(
         message = f"interrupted after iteration {it}; returning the last iterate"
     t_end = time.perf_counter()
     wall_s = t_end - t_start
-    q = np.asarray(spec.q_of_u(u), float)
+    # (No step taken: q of u0, in which an init on a bound has moved just inside it.)
+    q = q_at_u if q_at_u is not None else np.asarray(spec.q_of_u(u), float)
     loss = history[-1]["loss"]  # at u: the last recorded iterate
     if uncertainty:
         ident, se, meaningful = analyse(problem, q)
@@ -352,7 +355,9 @@ def _namer(problem):
 def _field_values(spec, q) -> dict:
     values, i = {}, 0
     for f in spec.fields:
-        values[f.name] = np.asarray(q_to_p(f, jnp.asarray(q[i : i + f.size])), float)
+        # On the host: only a direction's angles need JAX (q_to_p is traceable), and eager
+        # JAX runs a small compiled program per operation.
+        values[f.name] = np.asarray(q_to_p(f, q[i : i + f.size]), float)
         i += f.size
     return values
 
@@ -407,9 +412,9 @@ def _fill_params(result: FitResult, q, se, meaningful):
     values, errors, ok = _field_values(spec, q), {}, {}
     i = 0
     for f in spec.fields:
-        part = jnp.asarray(q[i : i + f.size])
         e = se[i : i + f.size]
         if f.type.bijector is bijectors.DIRECTION:  # through the unit vector: G diag(se^2) G^T
+            part = jnp.asarray(q[i : i + f.size])
             G = np.asarray(jax.jacfwd(lambda x: q_to_p(f, x))(part), float)
             e = np.sqrt(np.maximum((G * G) @ (e * e), 0)) if np.all(np.isfinite(e)) else np.full(3, np.nan)
         errors[f.name] = np.where(np.isfinite(e), e, np.nan)

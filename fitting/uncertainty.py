@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import jax
 import numpy as np
+from diffgz.scene import as_array
 
 RANK_RTOL = 1e-6  # float32 Jacobians: singular values below this, relative, are null
 NULL_WEIGHT = 0.1  # a component takes part in a null direction above this weight
@@ -31,7 +32,7 @@ INSENSITIVE_RTOL = 1e-4  # |J_j| max(|q_j|, 1e-3) below this, relative to the la
 
 def jacobian(problem, q) -> tuple[np.ndarray, np.ndarray]:
     """(J (m x n), r (m,)) at q, in float64 numpy."""
-    q = jax.numpy.asarray(q, problem.data.targets[0].dtype)
+    q = as_array(q, problem.data.targets[0].dtype)
 
     def both(q, data):
         return jax.jacfwd(problem.residual)(q, data), problem.residual(q, data)
