@@ -135,6 +135,45 @@ def test_smoothed_sign_rule_is_continuous_where_a_light_switches(sweep):
         assert soft <= 40 * 1e-4, soft
 
 
+def test_a_thin_triangle_shades_at_a_rate_bounded_by_sigma():
+    """A sliver 0.01 pixels thin at one end between vertex values +1 and -1 (the teapot's
+    knob has such triangles between opposite normals), swept across the pixel (10, 10): its
+    clipped barycentrics turn from one vertex to the other within its thickness (0.006
+    pixels there), so the value interpolated at the pixel changes by 2 within about 0.01
+    pixels of the sweep. Soft fragments shade thin triangles towards their centroid
+    (``coverage.shading_barycentrics``): the value then changes at about 1 / sigma."""
+    from diffgz.interpolate import interpolate
+    from diffgz.raster import coverage
+
+    values = jnp.asarray([[[1.0], [-1.0], [0.0]]])  # one value per vertex
+    sigma = 0.5
+
+    def sweep(blend):
+        def value(dx):
+            screen = jnp.stack([jnp.asarray([[6.0, 6.0, 0.5], [6.0, 6.01, 0.5], [16.0, 16.0, 0.5]])])
+            screen = screen.at[..., 0].add(dx)
+            f = raster.rasterize_soft(screen, jnp.ones(1, bool), W, H, sigma=jnp.asarray(sigma),
+                                      gamma=jnp.asarray(0.01), K=1)  # fmt: skip
+            return interpolate(values, f)[10, 10, 0, 0], f.weight[10, 10, 0]
+
+        original = coverage.shading_barycentrics
+        if not blend:
+            coverage.shading_barycentrics = lambda bary, tri, sigma: bary
+        try:
+            return jax.jit(jax.vmap(value))(dxs)
+        finally:
+            coverage.shading_barycentrics = original
+
+    with jax.enable_x64(True):
+        step = 1e-4
+        dxs = jnp.arange(-200, 201) * step
+        for blend, check in ((False, lambda r: r > 100), (True, lambda r: r <= 4 / sigma)):
+            v, w = (np.asarray(a) for a in sweep(blend))
+            assert np.all(w > 0.2)  # the sliver covers the pixel through the sweep
+            rate = np.abs(np.diff(v)).max() / step
+            assert check(rate), (blend, rate)
+
+
 def test_smoothed_renormalisation_is_continuous_where_the_normal_passes_zero():
     """A Phong normal interpolated between nearly opposite vertex normals passes close to 0
     (the teapot's poles): n(t) = t u + delta v. N / |N| turns from -u through v to u within

@@ -67,9 +67,11 @@ never cuts off a triangle whose coverage of a pixel is above 0. Phong normals in
 between nearly opposite vertex normals (the course's teapot has such triangles at its
 poles) pass close to 0, where N / |N| turns over (and has no direction at 0 itself); soft
 fragments' sign_width also smooths that (``lighting.renormalize``: below it the normal
-shortens to 0). Steep but continuous: on a sliver (the teapot's lid knob has triangles
-with an edge of 0.006 pixels between opposite normals) the interpolation point crosses
-the sliver within a fraction of its width, so its shading changes that fast.
+shortens to 0). On a sliver (the teapot's lid knob has triangles with an edge of 0.006
+pixels between opposite normals) the clipped barycentrics cross the sliver within its
+thickness, so its shading would change that fast: soft fragments are shaded at points
+moved towards the centroid on triangles thinner than sigma (``shading_barycentrics``),
+which bounds the rate by about 1 / sigma (depth and coverage keep the clipped ones).
 
 Kinks (continuous, one-sided derivatives): d where the nearest edge changes (its gradient at d = 0
 exactly is 0), the clipped barycentrics where a clip starts, min(1, .) in T and alpha, and
@@ -158,6 +160,29 @@ def soft_terms(tri: Triangles, px, py):
     z0, z1, z2 = tri.z
     z_at = z0 + clipped[1] * (z1 - z0) + clipped[2] * (z2 - z0)
     return d, clipped, z_at, tri.ok
+
+
+def thin(tri: Triangles, sigma):
+    """How far a triangle's shading point moves to its centroid (``shading_barycentrics``):
+    1 - S(h / sigma), S the smoothstep on [0, 1] and h its smallest height (twice its area
+    over its longest edge, pixels); 0 from h = sigma up, 1 for a zero-area triangle."""
+    longest2 = jnp.maximum(jnp.maximum(*(1 / l2 for l2 in tri.inv_length2[:2])), 1 / tri.inv_length2[2])
+    height = 1 / jnp.abs(tri.inv_area2) * jax.lax.rsqrt(longest2)
+    t = jnp.where(tri.ok, jnp.clip(height / sigma, 0, 1), 0)
+    return 1 - t * t * (3 - 2 * t)
+
+
+def shading_barycentrics(bary, tri: Triangles, sigma):
+    """The point a soft fragment is shaded at: its clipped barycentrics, moved towards the
+    centroid on triangles thinner than sigma (``thin``). Across a triangle of height h the
+    barycentrics change by 1 / h a pixel, so on a sliver (the teapot's knob and spout have
+    triangles 0.01 pixels thin) its Phong normal turns within a hundredth of a pixel, and
+    so does its colour: continuous, but steeper than any step of a gradient check. Moved
+    to the centroid, a thin triangle shades as one colour; its blend is smooth in its
+    vertices, it changes nothing on triangles at least sigma high, and none at all as sigma
+    goes to 0."""
+    lam = thin(tri, sigma)
+    return tuple(b + lam * (1 / 3 - b) for b in bary)
 
 
 def depth_range(screen, in_front):

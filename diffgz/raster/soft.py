@@ -112,9 +112,10 @@ def soft_fragments(screen, selection: SoftSelection, sigma, gamma) -> Fragments:
         coordinates = (_vertices(screen[..., c]) for c in range(3))  # x, y, z by vertex
         setup = coverage.triangles(*([v[t] for v in by_vertex] for by_vertex in coordinates))
         # The gradient of every set-up field once into memory (``safe.materialized_gradient``).
-        d, bary, z, ok = coverage.soft_terms(materialized_gradient(setup), px, py)
+        setup = materialized_gradient(setup)
+        d, bary, z, ok = coverage.soft_terms(setup, px, py)
         valid = (tri < T) & selection.valid_tri[t] & ok & (d > -reach)
-        return d, bary, z, valid
+        return d, coverage.shading_barycentrics(bary, setup, sigma), z, valid
 
     d, bary, z, valid = terms(tri)
     # Materialised: aggregate reads each candidate's terms in every pair it forms, and z'
