@@ -35,7 +35,9 @@ PARAMS = {
     "camera.fov": (lambda s: s.camera.fov, None),
     "matrices[2,0,3]": (lambda s: s.matrices, (2, 0, 3)),
     "positions[680,0,0]": (lambda s: s.mesh.positions, (680, 0, 0)),
-    "normals[680,0,1]": (lambda s: s.mesh.normals, (680, 0, 1)),
+    # Triangle 227 draws the most pixels of the hard image (333); a normal of triangle 680
+    # (at the knob's pole, where the other rows' errors gather) changes no pixel.
+    "normals[227,0,0]": (lambda s: s.mesh.normals, (227, 0, 0)),
 }
 CAMERA = ["camera.position[0]", "camera.lookat[1]", "camera.fov"]
 
