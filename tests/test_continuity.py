@@ -150,7 +150,7 @@ def test_a_thin_triangle_shades_at_a_rate_bounded_by_sigma():
 
     def sweep(blend):
         def value(dx):
-            screen = jnp.stack([jnp.asarray([[6.0, 6.0, 0.5], [6.0, 6.01, 0.5], [16.0, 16.0, 0.5]])])
+            screen = jnp.asarray([[[6.0, 6.0, 0.5], [6.0, 6.01, 0.5], [16.0, 16.0, 0.5]]])
             screen = screen.at[..., 0].add(dx)
             f = raster.rasterize_soft(screen, jnp.ones(1, bool), W, H, sigma=jnp.asarray(sigma),
                                       gamma=jnp.asarray(0.01), K=1)  # fmt: skip
@@ -194,12 +194,14 @@ def test_smoothed_renormalisation_is_continuous_where_the_normal_passes_zero():
             N = jnp.stack(renormalize([n[..., 0], n[..., 1], n[..., 2]], width), -1)
             return _lit(N, L, w)  # the sign rule smoothed in both, so only the normal differs
 
-        exact, smooth = (np.abs(np.diff(np.asarray(colour(n, width)), axis=0)).max() for width in (None, w))
+        exact, smooth = (np.abs(np.diff(np.asarray(colour(n, width)), axis=0)).max()
+                         for width in (None, w))  # fmt: skip
         assert exact > 0.1  # the spike (what this test would see without the smoothing)
         # Lipschitz: |dN/dn| <= 2 / w, so d colour / dt <= 2 |u| / w * (that of a unit normal, ~30).
         assert smooth <= 2 / w * 30 * 1e-4, smooth
         far = np.asarray(jnp.abs(t) > 1.001 * w)  # (at |n| = w both forms agree to rounding)
-        np.testing.assert_array_equal(np.asarray(colour(n, w))[far], np.asarray(colour(n, None))[far])
+        smoothed, normalised = np.asarray(colour(n, w)), np.asarray(colour(n, None))
+        np.testing.assert_array_equal(smoothed[far], normalised[far])
         np.testing.assert_allclose(np.asarray(colour(jnp.zeros((1, 3)), w)), 0.1)  # ambient only
         grad = jax.grad(lambda n: jnp.sum(colour(n, w)))(jnp.zeros((1, 3)))
         assert np.all(np.isfinite(np.asarray(grad)))

@@ -166,8 +166,9 @@ def thin(tri: Triangles, sigma):
     """How far a triangle's shading point moves to its centroid (``shading_barycentrics``):
     1 - S(h / sigma), S the smoothstep on [0, 1] and h its smallest height (twice its area
     over its longest edge, pixels); 0 from h = sigma up, 1 for a zero-area triangle."""
-    longest2 = jnp.maximum(jnp.maximum(*(1 / l2 for l2 in tri.inv_length2[:2])), 1 / tri.inv_length2[2])
-    height = 1 / jnp.abs(tri.inv_area2) * jax.lax.rsqrt(longest2)
+    l0, l1, l2 = tri.inv_length2  # 1 / |edge|^2
+    inv_longest2 = jnp.minimum(jnp.minimum(l0, l1), l2)
+    height = jnp.sqrt(inv_longest2) / jnp.abs(tri.inv_area2)  # |twice the area| / longest edge
     t = jnp.where(tri.ok, jnp.clip(height / sigma, 0, 1), 0)
     return 1 - t * t * (3 - 2 * t)
 
@@ -175,9 +176,9 @@ def thin(tri: Triangles, sigma):
 def shading_barycentrics(bary, tri: Triangles, sigma):
     """The point a soft fragment is shaded at: its clipped barycentrics, moved towards the
     centroid on triangles thinner than sigma (``thin``). Across a triangle of height h the
-    barycentrics change by 1 / h a pixel, so on a sliver (the teapot's knob and spout have
-    triangles 0.01 pixels thin) its Phong normal turns within a hundredth of a pixel, and
-    so does its colour: continuous, but steeper than any step of a gradient check. Moved
+    barycentrics change by 1 / h a pixel, so on a sliver (the teapot's lid knob has a
+    triangle 0.006 pixels thin at one end) its Phong normal turns within that, and so does
+    its colour: continuous, but steeper than any step of a gradient check. Moved
     to the centroid, a thin triangle shades as one colour; its blend is smooth in its
     vertices, it changes nothing on triangles at least sigma high, and none at all as sigma
     goes to 0."""
