@@ -9,6 +9,12 @@ kind of field (``fields.FIELDS`` names the kind of each).
     free       u                      any
     direction  u                      two angles (theta from +z, phi about z, radians); the
                                       scene's value is their unit vector
+    plane      u                      two offsets (scene units) in the plane through the
+                                      scene's lookat across its line of sight, along the
+                                      camera's right and up (``plane_frame``): the scene's
+                                      value is that point; a lookat moved along the line of
+                                      sight renders the same image, so it has two degrees of
+                                      freedom, not three
 
 An init on the boundary of its range (kd = 0, a colour of 0) starts just inside it
 (``EDGE``), where the transform's slope is small but not zero; outside it is an error.
@@ -63,6 +69,7 @@ FOV = Bijector("fov", lambda u: 180 * jax.nn.sigmoid(u), lambda q: _logit(q / 18
                lambda q: (q > 0) & (q < 180), "(0, 180) degrees")  # fmt: skip
 FREE = Bijector("free", lambda u: u, lambda q: q)
 DIRECTION = Bijector("direction", lambda u: u, lambda q: q)
+PLANE = Bijector("plane", lambda u: u, lambda q: q)
 
 
 def direction_to_angles(v: np.ndarray, label: str) -> np.ndarray:
@@ -80,3 +87,37 @@ def angles_to_direction(q):
     """The unit vector of angles (theta, phi) (traceable)."""
     theta, phi = q[0], q[1]
     return jnp.stack([jnp.sin(theta) * jnp.cos(phi), jnp.sin(theta) * jnp.sin(phi), jnp.cos(theta)])
+
+
+def plane_frame(camera, xp=np):
+    """(origin, right, up) of the lookat plane of a camera (its lookat, and unit vectors
+    across its line of sight: right = sight x worldup, up = right x sight); xp: numpy for
+    host values, jax.numpy under a trace."""
+    origin = camera.lookat
+    sight = origin - camera.position
+    sight = sight / xp.sqrt(xp.sum(sight * sight))
+    right = xp.cross(sight, camera.worldup)
+    right = right / xp.sqrt(xp.sum(right * right))
+    return origin, right, xp.cross(right, sight)
+
+
+def plane_point(q, camera, xp=np):
+    """The lookat point of plane offsets q (2) for a camera's frame (traceable with xp=jnp)."""
+    origin, right, up = plane_frame(camera, xp)
+    return origin + q[0] * right + q[1] * up
+
+
+def plane_offsets(point, eye, camera, label: str) -> np.ndarray:
+    """The plane offsets (2) of the lookat that aims a camera at ``eye`` towards ``point``:
+    where the ray from eye through point crosses the camera's lookat plane (numpy)."""
+    from .errors import FitError
+
+    origin, right, up = plane_frame(camera)
+    sight = np.cross(up, right)
+    ray = np.asarray(point, float) - eye
+    along = float(ray @ sight)
+    if not along > 1e-12 * max(np.linalg.norm(ray), 1e-300):
+        raise FitError(f"{label}: the lookat does not lie in front of the scene's camera "
+                       "(more than 90 degrees off its line of sight)")  # fmt: skip
+    hit = eye + ray * (float((origin - eye) @ sight) / along) - origin
+    return np.asarray([hit @ right, hit @ up])

@@ -52,7 +52,7 @@ FIELDS = (
     FieldType("dir", "lights[{i}].direction", bj.DIRECTION, "radians", (".theta", ".phi"),
               group="directions"),
     FieldType("camera", "camera.position", bj.FREE, "scene units", XYZ, geometry=True),
-    FieldType("lookat", "camera.lookat", bj.FREE, "scene units", XYZ, geometry=True),
+    FieldType("lookat", "camera.lookat", bj.PLANE, "scene units", ("[u]", "[v]"), geometry=True),
     FieldType("fov", "camera.fov", bj.FOV, "degrees", ("",), geometry=True),
 )  # fmt: skip
 BY_NAME = {t.name: t for t in FIELDS}

@@ -6,15 +6,19 @@ scene's value and costs nothing. The fields, their scene paths and ranges are on
 
     u  unconstrained solver variables (one flat vector)
     q  the statistical coordinates: the scene's own values, except a light direction,
-       which is two angles (theta from +z, phi about z, radians) so that it has two
-       degrees of freedom; the Jacobian, its SVD and the standard errors are taken in q
-    p  the scene's values (a direction is the unit vector of its angles)
+       which is two angles (theta from +z, phi about z, radians), and the lookat, which is
+       two offsets in the plane through the scene's lookat across its line of sight, so
+       that each has the two degrees of freedom the image sees; the Jacobian, its SVD and
+       the standard errors are taken in q
+    p  the scene's values (a direction is the unit vector of its angles, a lookat the
+       point of its offsets: ``bijectors.plane_point``)
 """
 
 from __future__ import annotations
 
 import dataclasses
 import math
+import types
 
 import jax.numpy as jnp
 import numpy as np
@@ -103,10 +107,22 @@ def _fmt(q) -> str:
     return "/".join(f"{v:g}" for v in np.ravel(q))
 
 
-def q_to_p(f: Field, q):
-    """The scene's value of a field from its part of q (traceable)."""
+def host_camera(scene: Scene):
+    """The scene's camera as numpy values (host arithmetic: no eager JAX)."""
+    c = scene.camera
+    return types.SimpleNamespace(**{k: np.asarray(getattr(c, k), float)
+                                    for k in ("position", "lookat", "worldup", "fov")})  # fmt: skip
+
+
+def q_to_p(f: Field, q, scene: Scene | None = None):
+    """The scene's value of a field from its part of q; a lookat's is relative to the
+    scene's camera (``bijectors.plane_point``). Traceable; with numpy q, on the host."""
     if f.type.bijector is bj.DIRECTION:
         return bj.angles_to_direction(q)
+    if f.type.bijector is bj.PLANE:
+        if isinstance(q, np.ndarray):
+            return bj.plane_point(q, host_camera(scene))
+        return bj.plane_point(q, scene.camera, jnp)
     return q[0] if f.size == 1 else q
 
 
@@ -146,9 +162,10 @@ class ParamSpec:
         parts = zip(self.fields, self._split(q).values())
         return np.concatenate([f.type.bijector.to_u(part) for f, part in parts])
 
-    def p_of_q(self, q) -> dict:
-        """{field name: scene value} from q (jnp; traceable)."""
-        return {f.name: q_to_p(f, part) for f, part in zip(self.fields, self._split(q).values())}
+    def p_of_q(self, q, scene: Scene) -> dict:
+        """{field name: scene value} from q and the scene it applies to (traceable)."""
+        parts = zip(self.fields, self._split(q).values())
+        return {f.name: q_to_p(f, part, scene) for f, part in parts}
 
     def q_of_scene(self, scene: Scene, init: dict | None = None) -> np.ndarray:
         """q at the scene's values, or at ``init`` where given (checked against ranges)."""
@@ -156,6 +173,15 @@ class ParamSpec:
         parts = []
         for f in self.fields:
             value = init.get(f.name)
+            if f.type.bijector is bj.PLANE:  # the lookat seen from the (initial) camera
+                value = f.value(scene) if value is None else value
+                eye = init.get("camera", host_camera(scene).position)
+                try:
+                    eye = np.broadcast_to(eye, (3,))
+                    parts.append(bj.plane_offsets(value, eye, host_camera(scene), f.name))
+                except FitError as err:
+                    raise FitArgumentError(f"--init {err}") from None
+                continue
             if value is None:
                 parts.append(_to_q(f, f.value(scene)))
                 continue
@@ -166,8 +192,9 @@ class ParamSpec:
         return np.concatenate(parts)
 
     def apply(self, scene: Scene, q) -> Scene:
-        """The scene with the fitted fields set from q (traceable: grad flows to q)."""
-        for f, value in zip(self.fields, self.p_of_q(q).values()):
+        """The scene with the fitted fields set from q (traceable: grad flows to q); a
+        lookat's offsets are relative to this scene's camera, before any field is set."""
+        for f, value in zip(self.fields, self.p_of_q(q, scene).values()):
             scene = f.set(scene, value)
         return scene
 

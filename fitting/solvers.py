@@ -78,6 +78,8 @@ class FitResult:
     q_stderr: np.ndarray = None  # standard errors of q (NaN where there is none)
     q_meaningful: np.ndarray = None  # whether each is meaningful (``uncertainty``)
     analysis_s: float = 0.0  # after the iterations: standard errors, identifiability, checks
+    stages: list | None = None  # a sigma schedule's stages (``schedule.solve_schedule``)
+    bias: dict | None = None  # and its model bias against the targets' noise
 
     def table(self) -> str:
         """The fitted components: value, standard error, whether it is meaningful."""
@@ -108,6 +110,7 @@ class FitResult:
             "analysis_s": self.analysis_s,
             "identifiability": self.identifiability,
             "history": self.history,
+            **({"stages": self.stages, "bias": self.bias} if self.stages is not None else {}),
         }
 
 
@@ -144,6 +147,7 @@ def solve(
     progress=None,
     truth: np.ndarray | None = None,
     uncertainty: bool = True,
+    scale: np.ndarray | None = None,
 ) -> FitResult:
     """Fit ``problem`` (``problem.build_problem``) from its q0.
 
@@ -155,6 +159,8 @@ def solve(
     behind "converged").
     History entries: iter, time_s (since the first iteration), loss, rmse, params (named
     and nested as ``FitResult.params``), q (the solver's coordinates, ``params`` module).
+    scale: the solver steps in u * scale (default 1: u itself), so that a damped step (LM's
+    J^T J + lambda I) treats components of unlike sensitivity alike (``jacobian_scale``).
     """
     t0 = time.perf_counter()
     if solver not in SOLVERS:
@@ -164,8 +170,9 @@ def solve(
     spec, data = problem.spec, problem.data
     dtype = data.targets[0].dtype
 
-    def residual_u(u, d):
-        return problem.residual(spec.q_of_u(u), d)
+    def residual_u(us, args):  # us = u * scale; args = (data, scale)
+        d, s = args
+        return problem.residual(spec.q_of_u(us / s), d)
 
     def loss_of(u, d):
         r = residual_u(u, d)
@@ -175,7 +182,9 @@ def solve(
         return (residual_u(u, d) if solver in LEAST_SQUARES else loss_of(u, d)), None
 
     tags = frozenset()
-    u0 = as_array(spec.u_of_q(problem.q0), dtype)
+    scale = np.ones(spec.size) if scale is None else np.asarray(scale, float)
+    u0 = as_array(spec.u_of_q(problem.q0) * scale, dtype)
+    data = (data, as_array(scale, dtype))
 
     def init(u, d):
         f_struct, aux_struct = jax.eval_shape(fn, u, d)
@@ -195,7 +204,7 @@ def solve(
         loss = _loss_from_state(state)
         if loss is None or solver == "adam":  # Adam's state holds the loss before its update
             loss = loss_of(u, d)
-        return u, _arrays(state), done, result, loss, spec.q_of_u(u)
+        return u, _arrays(state), done, result, loss, spec.q_of_u(u / d[1])
 
     # Compiled programs of flat arrays, traced once per problem shape (``diffgz.programs``:
     # a second run of the same fit reads them back instead of tracing the renderer again).
@@ -243,7 +252,9 @@ def solve(
     t_end = time.perf_counter()
     wall_s = t_end - t_start
     # (No step taken: q of u0, in which an init on a bound has moved just inside it.)
-    q = q_at_u if q_at_u is not None else np.asarray(spec.q_of_u(u), float)
+    if q_at_u is None:
+        q_at_u = np.asarray(spec.q_of_u(as_array(spec.u_of_q(problem.q0), dtype)), float)
+    q = q_at_u
     loss = history[-1]["loss"]  # at u: the last recorded iterate
     if uncertainty:
         ident, se, meaningful = analyse(problem, q)
@@ -256,7 +267,8 @@ def solve(
         wrong = _above_noise(problem, history[-1]["rmse"])
         if at_edge(spec, q).any():  # only then is the gradient needed (one more compile)
             # In q, not u: at a saturated sigmoid the gradient in u is 0 in floating point.
-            g_q = jax.grad(lambda q_, d: 0.5 * jnp.sum(problem.residual(q_, d) ** 2))(jnp.asarray(q, dtype), data)
+            g_q = jax.grad(lambda q_, d: 0.5 * jnp.sum(problem.residual(q_, d) ** 2))(
+                jnp.asarray(q, dtype), problem.data)
             wrong = _pushing_out(spec, q, np.asarray(g_q, float)) or wrong
         if wrong:
             converged, message = False, wrong
@@ -343,21 +355,21 @@ def _entry(it, t, loss, *, q, n_res, truth, named):
 
 def _namer(problem):
     """q -> the values it stands for, named and nested as ``FitResult.params``."""
-    spec = problem.spec
-    L = problem.data.scenes[0].lights.color.shape[0]
+    spec, scene = problem.spec, problem.data.scenes[0]
+    L = scene.lights.color.shape[0]
 
     def named(q):
-        return _nested_lists(spec.nested(_field_values(spec, np.asarray(q, float)), L))
+        return _nested_lists(spec.nested(_field_values(spec, np.asarray(q, float), scene), L))
 
     return named
 
 
-def _field_values(spec, q) -> dict:
+def _field_values(spec, q, scene) -> dict:
     values, i = {}, 0
     for f in spec.fields:
         # On the host: only a direction's angles need JAX (q_to_p is traceable), and eager
         # JAX runs a small compiled program per operation.
-        values[f.name] = np.asarray(q_to_p(f, q[i : i + f.size]), float)
+        values[f.name] = np.asarray(q_to_p(f, q[i : i + f.size], scene), float)
         i += f.size
     return values
 
@@ -409,13 +421,14 @@ def _progress(progress, max_steps: int):
 def _fill_params(result: FitResult, q, se, meaningful):
     spec = result.problem.spec
     L = result.problem.data.scenes[0].lights.color.shape[0]
-    values, errors, ok = _field_values(spec, q), {}, {}
+    scene = result.problem.data.scenes[0]
+    values, errors, ok = _field_values(spec, q, scene), {}, {}
     i = 0
     for f in spec.fields:
         e = se[i : i + f.size]
-        if f.type.bijector is bijectors.DIRECTION:  # through the unit vector: G diag(se^2) G^T
+        if f.type.bijector in (bijectors.DIRECTION, bijectors.PLANE):  # G diag(se^2) G^T
             part = jnp.asarray(q[i : i + f.size])
-            G = np.asarray(jax.jacfwd(lambda x: q_to_p(f, x))(part), float)
+            G = np.asarray(jax.jacfwd(lambda x: q_to_p(f, x, scene))(part), float)
             e = np.sqrt(np.maximum((G * G) @ (e * e), 0)) if np.all(np.isfinite(e)) else np.full(3, np.nan)
         errors[f.name] = np.where(np.isfinite(e), e, np.nan)
         ok[f.name] = bool(np.all(meaningful[i : i + f.size]))

@@ -10,8 +10,9 @@ import pytest
 
 from diffgz.presets import default_scene
 from fitting.errors import FitError
+from fitting.bijectors import plane_frame
 from fitting.fields import FIELDS, field, names_help
-from fitting.params import make_spec
+from fitting.params import host_camera, make_spec
 
 
 @pytest.fixture(scope="module")
@@ -54,16 +55,39 @@ def test_q_u_and_the_scene_round_trip_through_every_bijector(scene):
     applied = spec.apply(scene, jnp.asarray(q))
     for name in names:
         assert np.allclose(field(name).value(applied), field(name).value(scene), atol=1e-6), name
-    # Traceable: the gradient reaches q through the field's path, and only there.
+    # Traceable: the gradient reaches q through the field's path, and only there (the lookat's
+    # offsets move it along the camera's right and up).
     g = np.asarray(jax.grad(lambda q: jnp.sum(spec.apply(scene, q).camera.lookat))(jnp.asarray(q)))
-    lookat = spec.components.index("lookat[x]")
-    assert np.all(g[lookat : lookat + 3] == 1) and np.count_nonzero(g) == 3
+    lookat = spec.components.index("lookat[u]")
+    _, right, up = plane_frame(host_camera(scene))
+    np.testing.assert_allclose(g[lookat : lookat + 2], [right.sum(), up.sum()], rtol=1e-6)
+    assert np.count_nonzero(g) == 2
 
 
 def test_lookat_is_a_row_of_the_table_and_moves_geometry(scene):
     assert "lookat" in names_help()
     spec = make_spec(["lookat"], scene, mode="soft")
-    assert spec.components == ["lookat[x]", "lookat[y]", "lookat[z]"] and spec.moves_geometry()
+    assert spec.components == ["lookat[u]", "lookat[v]"] and spec.moves_geometry()
     assert spec.nested({"lookat": np.ones(3)}, 2) == {"camera": {"lookat": [1.0, 1.0, 1.0]}}
     with pytest.raises(FitError, match="moves edges: use --mode soft"):
         make_spec(["lookat"], scene, mode="hard")
+
+
+def test_a_lookat_has_the_two_degrees_of_freedom_the_image_sees(scene):
+    """A lookat is the point where its line of sight crosses the scene's lookat plane: one
+    moved along its line of sight has the same offsets (and renders the same image)."""
+    spec = make_spec(["camera", "lookat"], scene, mode="soft")
+    camera = host_camera(scene)
+    origin, right, up = plane_frame(camera)
+    assert abs(right @ up) < 1e-12 and abs(np.cross(up, right) @ (origin - camera.position)) > 0
+    eye = camera.position + np.array([0.3, -0.2, 0.1])
+    aim = origin + 0.4 * right - 0.25 * up
+    for far in (1.0, 2.5, 0.3):  # the same line of sight from eye, at three distances
+        point = eye + far * (aim - eye)
+        q = spec.q_of_scene(scene, {"camera": eye, "lookat": point})
+        np.testing.assert_allclose(q[3:], [0.4, -0.25], atol=1e-12)
+    np.testing.assert_allclose(spec.q_of_scene(scene)[3:], 0, atol=1e-12)
+    p = np.asarray(spec.apply(scene, jnp.asarray(q)).camera.lookat)
+    np.testing.assert_allclose(p, aim, atol=1e-5)
+    with pytest.raises(FitError, match="not lie in front of the scene's camera"):
+        spec.q_of_scene(scene, {"lookat": 2 * camera.position - origin})
