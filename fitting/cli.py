@@ -54,6 +54,10 @@ def _parser():
                    help="how 8/16-bit targets map to colours (auto: 8-bit = HW4 display, 16-bit = linear)")
     p.add_argument("--sigma", type=float, default=DEFAULT_SIGMA, help="soft mode: coverage blur, pixels")
     p.add_argument("--gamma", type=float, default=DEFAULT_GAMMA, help="soft mode: depth temperature")
+    p.add_argument("--schedule", default="none",
+                   help="soft fits that move the camera: sigmas from coarse to fine, each stage starting from the "
+                        "last, e.g. 1,0.5,0.25 (auto: 4, 2, 1, ... px down to 1/16, stopping where the soft model's "
+                        "bias is below the target's noise); the result reports each stage's model bias")
     p.add_argument("--max-steps", type=int, default=None)
     p.add_argument("--starts", type=int, default=1,
                    help="fit from N starts (--init first, then a Latin hypercube over the ranges); keep the best")
@@ -83,6 +87,7 @@ def _fit(args) -> int:
 
     from .errors import FitArgumentError
     from .problem import build_problem, synthetic_target
+    from .schedule import parse_schedule, solve_schedule
     from .solvers import solve, solve_starts
 
     dtype = jnp.float64 if args.float64 else jnp.float32
@@ -93,6 +98,7 @@ def _fit(args) -> int:
         raise FitArgumentError(f"--out {out}: the folder {out.parent} does not exist")
     if args.starts < 1:
         raise FitArgumentError(f"--starts {args.starts}: expected a positive number of starts")
+    schedule = parse_schedule(args.schedule)
     t0 = time.perf_counter()
     if args.scene is None:
         from diffgz.presets import default_scene
@@ -115,6 +121,11 @@ def _fit(args) -> int:
         fit, init = args.fit or DEMO_FIT, args.init
     problem = build_problem(scenes, targets, fit, init, mode=args.mode, mask=args.mask, gauge=args.gauge,
                             encoding=args.encoding, sigma=args.sigma, gamma=args.gamma)  # fmt: skip
+    if schedule is not None and not (args.mode == "soft" and problem.spec.moves_geometry()):
+        raise FitArgumentError("--schedule needs --mode soft and a fit that moves the camera "
+                               "(camera, lookat, fov)")
+    if schedule is not None and args.starts > 1:
+        raise FitArgumentError("--schedule and --starts: give one of them")
     for note in problem.spec.notes:
         print(note)
     if problem.mask == "foreground":
@@ -122,7 +133,11 @@ def _fit(args) -> int:
     print(f"fitting {len(problem.q0)} values ({', '.join(problem.spec.names)}) to {problem.n_residuals} residuals, "
           f"{args.solver}, {args.mode} mode, {np.dtype(dtype).name}; compiling...")  # fmt: skip
     t_solve = time.perf_counter()
-    if args.starts == 1:
+    if schedule is not None:
+        result = solve_schedule(problem, args.solver, schedule, max_steps=args.max_steps,
+                                progress=not args.quiet)
+        runs = [result]
+    elif args.starts == 1:
         result = solve(problem, args.solver, max_steps=args.max_steps, progress=not args.quiet)
         runs = [result]
     else:
@@ -133,6 +148,12 @@ def _fit(args) -> int:
     t_output = time.perf_counter()
     print(f"{result.message}: {result.iterations} iterations, loss {result.loss:.6e}, rmse {result.rmse:.3e}")
     print(result.table())
+    if result.stages is not None:
+        for k, st in enumerate(result.stages):
+            print(f"  stage {k + 1}: sigma {st['sigma']:g} px, gamma {st['gamma']:.3g}: "
+                  f"{st['iterations']} iterations, rmse {st['rmse']:.3e}, "
+                  f"model bias {st['model_bias']:.3e}")
+        print(result.bias["message"])
     ident = result.identifiability
     print(f"identifiability: rank {ident['rank']} of {ident['n_params']}, condition {ident['condition']:.3g}")
     for null in ident["null_directions"]:

@@ -40,6 +40,8 @@ class Data(eqx.Module):
     fragments: tuple  # diffgz.Fragments, or None where the raster moves
     targets: tuple  # (H, W, 3)
     masks: tuple  # (H, W, 1) 0/1
+    sigma: jax.Array  # soft mode's coverage blur and depth temperature, where the raster moves:
+    gamma: jax.Array  # traced, so that a schedule over them (``schedule``) compiles nothing new
 
 
 @dataclasses.dataclass
@@ -77,10 +79,9 @@ class Problem:
     def compiled(self, name: str, fn, *args, key=()):
         """``diffgz.programs.compiled``: fn (which calls ``residual``) compiled for args like
         ``args``, outputs flat, once per problem (``_programs``) and kept on disk under a key
-        that adds to ``key`` what shapes the residual besides its arguments: the mode, sigma,
-        gamma and K, the fitted fields and this package's source."""
-        problem = (self.mode, repr((self.sigma, self.gamma, self.K)), ",".join(self.spec.names),
-                   repr(self.spec.held))  # fmt: skip
+        that adds to ``key`` what shapes the residual besides its arguments: the mode, K, the
+        fitted fields and this package's source (sigma and gamma are traced, in ``data``)."""
+        problem = (self.mode, repr(self.K), ",".join(self.spec.names), repr(self.spec.held))
         leaves, treedef = jax.tree_util.tree_flatten(args)
         mine = (name, *key, *problem, str(treedef), *(str(jax.typeof(a)) for a in leaves))
         if mine not in self._programs:
@@ -88,29 +89,45 @@ class Problem:
                                                      packages=(_SOURCE,))  # fmt: skip
         return self._programs[mine]
 
-    def _image(self, scene, fragments, q):
-        """A view's float image at q: its fixed raster re-shaded, or a soft render where the
-        raster moves."""
+    def _image(self, scene, fragments, q, data: Data, mode=None):
+        """A view's float image at q: its fixed raster re-shaded, or a render where the
+        raster moves (soft, or ``mode``)."""
         fitted = self.spec.apply(scene, q)
         if fragments is None:
-            return diffgz.render(fitted, "soft", sigma=self.sigma, gamma=self.gamma, K=self.K)
+            if mode == "hard":
+                return diffgz.render(fitted)
+            return diffgz.render(fitted, "soft", sigma=data.sigma, gamma=data.gamma, K=self.K)
         return diffgz.shade(fragments, fitted)
 
     def residual(self, q, data: Data):
         parts = []
         for scene, fragments, target, mask in zip(data.scenes, data.fragments, data.targets, data.masks):
-            parts.append(((self._image(scene, fragments, q) - target) * mask).reshape(-1))
+            parts.append(((self._image(scene, fragments, q, data) - target) * mask).reshape(-1))
         return parts[0] if len(parts) == 1 else jnp.concatenate(parts)
 
-    def render(self, q, view: int = 0):
-        """The float image of a view at q (for display), compiled once per problem shape."""
+    def render(self, q, view: int = 0, mode: str | None = None):
+        """The float image of a view at q (for display), compiled once per problem shape;
+        ``mode="hard"`` renders it hard where the raster moves (``model_bias``)."""
         q = as_array(q, self.data.scenes[view].dtype)
 
         def image(q, d):
-            return self._image(d.scenes[view], d.fragments[view], q)
+            return self._image(d.scenes[view], d.fragments[view], q, d, mode)
 
-        (out,) = self.compiled(f"fit-render-{view}", image, q, self.data)(q, self.data)
+        name = f"fit-render-{view}" + ("-hard" if mode == "hard" else "")
+        (out,) = self.compiled(name, image, q, self.data)(q, self.data)
         return out
+
+    def with_blur(self, sigma: float, gamma: float, q0=None) -> "Problem":
+        """This problem at another sigma and gamma (and start q0), sharing its compiled
+        programs: only a fit whose raster moves renders at sigma in every step."""
+        if self.mode != "soft" or not self.spec.moves_geometry():
+            raise FitArgumentError("a sigma schedule needs a soft-mode fit that moves the camera "
+                                   "(with fixed geometry, fit in hard mode: it is exact)")  # fmt: skip
+        dtype = self.data.targets[0].dtype
+        data = dataclasses.replace(self.data, sigma=as_array(sigma, dtype),
+                                   gamma=as_array(gamma, dtype))  # fmt: skip
+        q0 = self.q0 if q0 is None else np.asarray(q0, float)
+        return dataclasses.replace(self, data=data, sigma=float(sigma), gamma=float(gamma), q0=q0)
 
 
 def build_problem(
@@ -181,7 +198,9 @@ def build_problem(
         frags.append(f)
         images.append(as_array(t.image, dtype))
         masks.append(as_array(covered[..., None], dtype))
-    data = Data(tuple(scenes), tuple(frags), tuple(images), tuple(masks))
+    dtype = scenes[0].dtype
+    data = Data(tuple(scenes), tuple(frags), tuple(images), tuple(masks),
+                as_array(sigma, dtype), as_array(gamma, dtype))  # fmt: skip
     return Problem(spec, data, q0, mode, sigma, gamma, K,
                    tuple(t.source for t in targets), tuple(t.encoding for t in targets),
                    tuple(t.noise for t in targets), mask)  # fmt: skip

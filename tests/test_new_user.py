@@ -322,6 +322,8 @@ def test_solve_times_add_up_to_the_call():
     (["fit", "--init", "kd=abc"], 2, "--init kd=abc: not a number"),
     (["fit", "--starts", "0"], 2, "--starts 0"),
     (["fit", "--out", "result.txt"], 2, "expected a .json path"),
+    (["fit", "--schedule", "1,2"], 2, "--schedule 1,2: sigmas must decrease"),
+    (["fit", "--schedule", "1,0.5"], 2, "--schedule needs --mode soft and a fit that moves the camera"),
     (["fit", "no-such-scene.json", "--target", "t.png"], 1, "cannot read scene file"),
 ])  # fmt: skip
 def test_exit_codes(argv, status, message, capsys, tmp_path, monkeypatch):

@@ -1,0 +1,214 @@
+"""Coarse to fine over the soft mode's blur: a pose fit that ends where it can be trusted.
+
+A fit that moves the camera renders soft images, whose edges are blurred over sigma pixels
+and whose depth order is blended over gamma. A wide blur gives the loss a wide, smooth
+basin (an edge far from its place in the target still has a gradient); a narrow one is a
+model closer to the hard target. ``solve_schedule`` fits at sigma = 4 pixels, then halves
+sigma (and gamma with it) and fits again from there, each stage starting from the last:
+
+    stage k:  sigma_k = SCHEDULE_START / 2^k,  gamma_k = sigma_k * problem.gamma / problem.sigma
+
+It stops after the first stage whose model bias is below the targets' quantisation noise,
+or at ``SCHEDULE_FLOOR`` pixels. The model bias at q is what the soft model adds to the
+hard image the course draws, over the pixels that count:
+
+    bias(q) = rms_mask(render_soft(q; sigma, gamma) - render_hard(q))
+
+The result reports every stage, and compares the last two: where a component moved between
+them (at sigma and 2 sigma, on the automatic schedule) by more than 3 of its standard
+errors, the standard error is marked not meaningful (it is dominated by model bias, not by the targets' noise). The
+same is said where the last stage's bias is above the noise. Only the last stage pays for
+the standard errors. Every stage runs the same compiled programs (sigma and gamma are
+traced inputs of ``Problem.data``).
+
+What a wide first stage buys depends on the target. Against a hard image, a wide blur is a
+model far from it (at 4 pixels the teapot's soft image is 9e-2 rms from its hard one, 80
+times an 8-bit target's noise), and its stages can move what the image pins down (the
+camera, the specular term) further off before the narrow stages start; a schedule from 1
+pixel or less then does better. ``--schedule`` is not on by default.
+
+Each stage steps in u scaled by the Jacobian's column norms at its start
+(``jacobian_scale``): a fov in degrees, a camera position in scene units and a log
+specular exponent move the image at rates that differ by orders of magnitude, and LM's
+isotropic damping (J^T J + lambda I) would otherwise crawl along the slow ones.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+
+import numpy as np
+
+from .errors import FitArgumentError
+from .solvers import FitResult, _degenerate_corner, _fill_params, solve
+from .uncertainty import analyse, jacobian
+
+SCHEDULE_START = 4.0  # pixels: the first stage's blur
+SCHEDULE_FLOOR = 1.0 / 16  # pixels: the narrowest stage
+STAGE_STEPS = 30  # the most steps of a stage before the last
+BIAS_SIGMAS = 3.0  # a shift between the last two stages above this many standard errors
+
+
+def sigmas(start: float = SCHEDULE_START, floor: float = SCHEDULE_FLOOR) -> list[float]:
+    """The automatic schedule: start, start / 2, ... down to floor (inclusive)."""
+    if not (0 < floor <= start) or not math.isfinite(start):
+        raise FitArgumentError(f"a schedule from sigma {start:g} to {floor:g}: "
+                               "expected 0 < floor <= start")
+    out = [float(start)]
+    while out[-1] / 2 >= floor * (1 - 1e-9):
+        out.append(out[-1] / 2)
+    return out
+
+
+def parse_schedule(text: str) -> list[float] | None:
+    """--schedule: "auto" (``sigmas()``), "none" or a list of decreasing sigmas "4,2,1"."""
+    if text in (None, "", "none"):
+        return None
+    if text == "auto":
+        return sigmas()
+    try:
+        values = [float(v) for v in text.split(",") if v.strip()]
+    except ValueError:
+        raise FitArgumentError(f"--schedule {text}: expected auto, none or sigmas such as "
+                               "4,2,1,0.5") from None
+    if not values or not all(math.isfinite(v) and v > 0 for v in values):
+        raise FitArgumentError(f"--schedule {text}: sigmas must be positive numbers")
+    if any(b >= a for a, b in zip(values, values[1:])):
+        raise FitArgumentError(f"--schedule {text}: sigmas must decrease")
+    return values
+
+
+def model_bias(problem, q) -> float:
+    """rms over the pixels that count of the soft render at q minus the hard one (float64)."""
+    total, count = 0.0, 0.0
+    for view, mask in enumerate(problem.data.masks):
+        soft = np.asarray(problem.render(q, view), np.float64)
+        hard = np.asarray(problem.render(q, view, mode="hard"), np.float64)
+        m = np.asarray(mask, np.float64)
+        total += float(np.sum(m * (soft - hard) ** 2))
+        count += float(np.sum(m)) * soft.shape[-1]
+    return math.sqrt(total / max(count, 1.0))
+
+
+def jacobian_scale(problem, q) -> np.ndarray:
+    """|d r / d u_j| at q (1 where a column is 0): ``solve``'s scale for this problem."""
+    import jax
+    import jax.numpy as jnp
+
+    J, _ = jacobian(problem, q)
+    u = jnp.asarray(problem.spec.u_of_q(q), problem.data.targets[0].dtype)
+    # The bijectors act elementwise: dq/du is diagonal.
+    dq_du = np.diag(np.asarray(jax.jacfwd(problem.spec.q_of_u)(u), np.float64))
+    norms = np.linalg.norm(J, axis=0) * np.abs(dq_du)
+    return np.where(np.isfinite(norms) & (norms > 0), norms, 1.0)
+
+
+def solve_schedule(problem, solver: str = "lm", schedule=None, *, max_steps=None,
+                   progress=None, stage_steps: int = STAGE_STEPS, truth=None) -> FitResult:
+    """``solve`` over a decreasing schedule of sigmas (default ``sigmas()``), each stage from
+    the last one's q; returns the last stage's result, with ``result.stages`` (one dict per
+    stage) and ``result.bias`` (the model bias against the noise, and the
+    shift from the stage before the last, in standard errors)."""
+    schedule = sigmas() if schedule is None else list(schedule)
+    if not schedule:
+        raise FitArgumentError("an empty sigma schedule")
+    say = _say(progress)
+    ratio = problem.gamma / problem.sigma
+    noise = problem.noise_floor
+    stages, q, previous = [], np.asarray(problem.q0, float), None
+    compile_s = wall_s = 0.0
+    history = []
+    result = None
+    for k, sigma in enumerate(schedule):
+        staged = problem.with_blur(sigma, sigma * ratio, q)
+        last = k == len(schedule) - 1
+        t_stage = time.perf_counter()
+        say(f"stage {k + 1} of at most {len(schedule)}: sigma {sigma:g} px, "
+            f"gamma {sigma * ratio:.3g}")
+        steps = max_steps if last else min(stage_steps, max_steps or stage_steps)
+        scale = jacobian_scale(staged, q)
+        t_scale = time.perf_counter() - t_stage
+        r = solve(staged, solver, max_steps=steps, progress=progress, truth=truth,
+                  uncertainty=False, scale=scale)
+        t_bias = time.perf_counter()
+        bias = model_bias(staged, r.q)
+        below = noise is not None and bias <= noise
+        stages.append({
+            "sigma": sigma, "gamma": sigma * ratio, "iterations": r.iterations, "loss": r.loss,
+            "rmse": r.rmse, "model_bias": bias, "converged": r.converged, "message": r.message,
+            "time_s": time.perf_counter() - t_stage, "q": [float(x) for x in r.q],
+            "analysis_s": r.analysis_s + t_scale + time.perf_counter() - t_bias,
+        })  # fmt: skip
+        say(f"  sigma {sigma:g}: {r.iterations} iterations, rmse {r.rmse:.3e}, "
+            f"model bias {bias:.3e}" + (f" (noise {noise:.3e})" if noise is not None else ""))
+        offset = history[-1]["time_s"] if history else 0.0
+        history += [dict(e, time_s=e["time_s"] + offset, iter=len(history) + i, stage=k)
+                    for i, e in enumerate(r.history[1:] if history else r.history)]  # fmt: skip
+        compile_s += r.compile_s
+        wall_s += r.wall_s
+        previous, q, result = (q if k else None), np.asarray(r.q, float), r
+        if below or last:
+            break
+    t_end = time.perf_counter()
+    ident, se, meaningful = analyse(staged, q)  # the last stage's standard errors only
+    result = dataclasses.replace(
+        result, problem=staged, identifiability=ident, q_stderr=se, q_meaningful=meaningful,
+        iterations=sum(s["iterations"] for s in stages), history=history, compile_s=compile_s,
+        wall_s=wall_s,
+    )  # fmt: skip
+    corner = _degenerate_corner(staged.spec, q, ident)
+    if corner:
+        result.converged, result.message = False, corner
+    _fill_params(result, q, se, meaningful)
+    _judge(result, stages, previous, noise)
+    result.analysis_s = time.perf_counter() - t_end + sum(s["analysis_s"] for s in stages)
+    return result
+
+
+def _judge(result, stages, previous, noise) -> None:
+    """Mark the standard errors that model bias dominates; record it in result.bias."""
+    bias = stages[-1]["model_bias"]
+    se = np.asarray(result.q_stderr, float)
+    shift = np.abs(np.asarray(result.q, float) - previous) if previous is not None else None
+    in_se = shift / np.where(np.isfinite(se) & (se > 0), se, np.inf) if shift is not None else None
+    dominated = np.zeros(se.shape, bool)
+    notes = []
+    if noise is not None and bias > noise:
+        dominated[:] = True
+        notes.append(f"the soft model's bias ({bias:.2e} rms at sigma {stages[-1]['sigma']:g} px) "
+                     f"is above the targets' noise ({noise:.2e})")
+    if in_se is not None and np.any(in_se > BIAS_SIGMAS):
+        dominated |= in_se > BIAS_SIGMAS
+        names = [c for c, d in zip(result.problem.spec.components, in_se > BIAS_SIGMAS) if d]
+        notes.append(f"the stage before, at sigma {stages[-2]['sigma']:g} px, differs in "
+                     f"{', '.join(names)} by more than {BIAS_SIGMAS:g} standard errors")
+    if noise is None:
+        notes.append("the targets' noise is unknown (float images): "
+                     "the bias is not compared with it")
+    if dominated.any():
+        message = "model bias dominates the standard errors: " + "; ".join(notes)
+    else:
+        message = "the standard errors are not dominated by model bias"
+        message += f" ({notes[0]})" if notes else ""
+    result.bias = {
+        "model_bias": bias, "noise": noise, "sigma": stages[-1]["sigma"],
+        "gamma": stages[-1]["gamma"], "dominated": bool(dominated.any()), "message": message,
+        "shift_from_previous_stage": None if shift is None else [float(x) for x in shift],
+        "shift_in_stderr": None if in_se is None else [float(x) for x in in_se],
+    }  # fmt: skip
+    result.stages = stages
+    if dominated.any():
+        result.q_meaningful = np.asarray(result.q_meaningful, bool) & ~dominated
+        _fill_params(result, result.q, result.q_stderr, result.q_meaningful)
+
+
+def _say(progress):
+    if progress is None or progress is False:
+        return lambda text: None
+    if callable(progress):
+        return lambda text: progress({"message": text})
+    import sys
+
+    return lambda text: print(text, file=sys.stderr)

@@ -1,0 +1,94 @@
+"""fitting.schedule: coarse-to-fine over sigma for fits that move the camera, the solver's
+scaled steps, and the model bias the result reports."""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import pytest
+
+from diffgz.presets import default_scene
+from fitting import FitError, build_problem, solve, synthetic_target
+from fitting.schedule import SCHEDULE_FLOOR, SCHEDULE_START, parse_schedule, sigmas, solve_schedule
+
+
+def test_schedules_parse_and_bad_ones_say_why():
+    auto = parse_schedule("auto")
+    assert auto == sigmas() and auto[0] == SCHEDULE_START and auto[-1] == SCHEDULE_FLOOR
+    assert all(b == a / 2 for a, b in zip(auto, auto[1:]))
+    assert parse_schedule("none") is None and parse_schedule("4,1,0.25") == [4.0, 1.0, 0.25]
+    for bad, why in [("4,4", "must decrease"), ("1,2", "must decrease"), ("2,-1", "positive"),
+                     ("2,x", "expected auto, none or sigmas"), ("nan", "positive")]:  # fmt: skip
+        with pytest.raises(FitError, match=why):
+            parse_schedule(bad)
+    with pytest.raises(FitError, match="expected 0 < floor <= start"):
+        sigmas(1.0, 2.0)
+
+
+def test_a_schedule_needs_a_soft_fit_that_moves_the_camera():
+    scene = default_scene(16, 16)
+    target = synthetic_target(scene)
+    for mode in ("hard", "soft"):
+        problem = build_problem(scene, target, "kd", mode=mode, cache=False)
+        with pytest.raises(FitError, match="a sigma schedule needs a soft-mode fit that moves the camera"):
+            problem.with_blur(1.0, 0.01)
+
+
+def test_scaled_steps_reach_the_same_answer():
+    """``solve(scale=...)`` steps in u * scale: another path, the same minimum, the same
+    reported q (in the scene's units, not the solver's)."""
+    scene = default_scene(16, 16)
+    problem = build_problem(scene, synthetic_target(scene), "kd,spec", "kd=0.3,spec=5", cache=False)
+    plain = solve(problem, "lm", uncertainty=False)
+    scaled = solve(problem, "lm", uncertainty=False, scale=np.array([30.0, 0.2, 5.0, 0.05]))
+    assert plain.converged and scaled.converged, (plain.message, scaled.message)
+    truth = problem.spec.q_of_scene(scene)
+    np.testing.assert_allclose(plain.q, truth, rtol=2e-3)
+    np.testing.assert_allclose(scaled.q, truth, rtol=2e-3)
+    assert scaled.history[0]["q"] == plain.history[0]["q"]  # history in q, whatever the scale
+
+
+@pytest.mark.slow
+def test_a_schedule_fits_the_field_of_view_and_reports_its_bias():
+    """fov from 3 degrees off, against a hard 8-bit target: each stage starts where the last
+    ended, at half its sigma; the result's error bars cover the truth, or it says that model
+    bias dominates them."""
+    scene = default_scene(48, 48)
+    target = synthetic_target(scene, quantize=True)
+    fov = float(scene.camera.fov)
+    problem = build_problem(scene, target, "fov,kd", {"fov": fov + 3, "kd": 0.5}, mode="soft", sigma=1.0)
+    t0 = time.perf_counter()
+    result = solve_schedule(problem, "lm", [2.0, 1.0, 0.5])
+    elapsed = time.perf_counter() - t0
+    parts = result.compile_s + result.wall_s + result.analysis_s  # the result's times add up
+    assert abs(parts - elapsed) <= 0.1 * elapsed, (parts, elapsed)
+    stages = result.stages
+    assert [s["sigma"] for s in stages] == [2.0, 1.0, 0.5][: len(stages)] and len(stages) >= 2
+    assert all(abs(s["gamma"] - s["sigma"] * 0.01) < 1e-12 for s in stages)  # gamma / sigma kept
+    # The model bias falls with sigma; the last stage's is what the result compares with the noise.
+    biases = [s["model_bias"] for s in stages]
+    assert all(b < a for a, b in zip(biases, biases[1:])), biases
+    bias = result.bias
+    assert bias["model_bias"] == biases[-1] and bias["noise"] == problem.noise_floor
+    assert len(bias["shift_in_stderr"]) == len(result.q)
+    # From 3 degrees off to within 1 (0.46 measured: each stage stops at its 30 steps while
+    # fov still moves); the rmse stays far above the noise, and the result says so.
+    assert abs(result.params["camera"]["fov"] - fov) < 1.0
+    if result.rmse > 10 * problem.noise_floor:
+        assert not result.converged and "times the targets' quantisation noise" in result.message
+    # Honest error bars: each component is within 3 standard errors of the truth, or the
+    # result says that model bias dominates and does not call its standard error meaningful.
+    truth = problem.spec.q_of_scene(scene)
+    covered = np.abs(result.q - truth) <= 3 * np.asarray(result.q_stderr)
+    meaningful = np.asarray(result.q_meaningful)
+    assert np.all(covered | ~meaningful), (result.q - truth, result.q_stderr, meaningful)
+    if not np.all(covered):
+        assert bias["dominated"] and "model bias dominates" in bias["message"], bias
+    if bias["model_bias"] > bias["noise"]:
+        assert bias["dominated"] and not np.any(meaningful)
+    # One history over the stages, numbered on, in time order.
+    its = [e["iter"] for e in result.history]
+    assert its == list(range(len(its))) and len(its) == 1 + sum(s["iterations"] for s in stages)
+    times = [e["time_s"] for e in result.history]
+    assert all(b >= a for a, b in zip(times, times[1:]))
