@@ -155,10 +155,15 @@ def _scenes():
 @pytest.mark.slow
 @pytest.mark.parametrize("mode", ["hard", "soft"])
 def test_images_and_gradients_are_finite(mode):
+    def loss(s):  # the image comes out of the gradient's program: one compile a scene
+        image = diffgz.render(s, mode)
+        return jnp.sum(image**2), image
+
+    both = eqx.filter_jit(eqx.filter_grad(loss, has_aux=True))
     for name, scene in _scenes():
-        image = diffgz.render(scene, mode)
+        grads, image = both(scene)
+        assert image.shape == (scene.height, scene.width, 3), name
         assert np.all(np.isfinite(np.asarray(image))), name
-        grads = eqx.filter_jit(eqx.filter_grad(lambda s: jnp.sum(diffgz.render(s, mode) ** 2)))(scene)
         for leaf in jax.tree_util.tree_leaves(grads):
             assert np.all(np.isfinite(np.asarray(leaf))), name
 
