@@ -24,7 +24,7 @@ import time
 from pathlib import Path
 
 from diffgz.cli import OneLineParser, common_options, dispatch, package_version
-from diffgz.defaults import DEFAULT_GAMMA, DEFAULT_SIGMA
+from diffgz.defaults import DEFAULT_GAMMA, DEFAULT_K, DEFAULT_SIGMA
 
 DEMO_INIT = "kd=0.3,ks=0.8,ka=0.3,spec=5"
 DEMO_FIT = "ka,kd,ks,spec"
@@ -56,8 +56,10 @@ def _parser():
     p.add_argument("--gamma", type=float, default=DEFAULT_GAMMA, help="soft mode: depth temperature")
     p.add_argument("--schedule", default="none",
                    help="soft fits that move the camera: sigmas from coarse to fine, each stage starting from the "
-                        "last, e.g. 1,0.5,0.25 (auto: 4, 2, 1, ... px down to 1/16, stopping where the soft model's "
-                        "bias is below the target's noise); the result reports each stage's model bias")
+                        "last, e.g. 0.5,0.25,0.125 (auto: 0.5 px halved down to 1/16, stopping where the soft "
+                        "model's bias is below the target's noise); the result reports each stage's model bias")
+    p.add_argument("--K", type=int, default=DEFAULT_K,
+                   help="soft mode: candidates kept per pixel (a camera fit needs 8 or more)")
     p.add_argument("--max-steps", type=int, default=None)
     p.add_argument("--starts", type=int, default=1,
                    help="fit from N starts (--init first, then a Latin hypercube over the ranges); keep the best")
@@ -98,6 +100,8 @@ def _fit(args) -> int:
         raise FitArgumentError(f"--out {out}: the folder {out.parent} does not exist")
     if args.starts < 1:
         raise FitArgumentError(f"--starts {args.starts}: expected a positive number of starts")
+    if args.K < 1:
+        raise FitArgumentError(f"--K {args.K}: expected a positive number of candidates per pixel")
     schedule = parse_schedule(args.schedule)
     t0 = time.perf_counter()
     if args.scene is None:
@@ -120,7 +124,7 @@ def _fit(args) -> int:
             targets.append(path)
         fit, init = args.fit or DEMO_FIT, args.init
     problem = build_problem(scenes, targets, fit, init, mode=args.mode, mask=args.mask, gauge=args.gauge,
-                            encoding=args.encoding, sigma=args.sigma, gamma=args.gamma)  # fmt: skip
+                            encoding=args.encoding, sigma=args.sigma, gamma=args.gamma, K=args.K)  # fmt: skip
     if schedule is not None and not (args.mode == "soft" and problem.spec.moves_geometry()):
         raise FitArgumentError("--schedule needs --mode soft and a fit that moves the camera "
                                "(camera, lookat, fov)")

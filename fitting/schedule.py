@@ -1,10 +1,10 @@
 """Coarse to fine over the soft mode's blur: a pose fit that ends where it can be trusted.
 
 A fit that moves the camera renders soft images, whose edges are blurred over sigma pixels
-and whose depth order is blended over gamma. A wide blur gives the loss a wide, smooth
-basin (an edge far from its place in the target still has a gradient); a narrow one is a
-model closer to the hard target. ``solve_schedule`` fits at sigma = 4 pixels, then halves
-sigma (and gamma with it) and fits again from there, each stage starting from the last:
+and whose depth order is blended over gamma. A wide blur gives the loss a wider basin; a
+narrow one is a model closer to the hard target. ``solve_schedule`` fits at the first sigma,
+then at each next one (gamma scaled alike), each stage starting from the last; the
+automatic schedule halves sigma from SCHEDULE_START:
 
     stage k:  sigma_k = SCHEDULE_START / 2^k,  gamma_k = sigma_k * problem.gamma / problem.sigma
 
@@ -16,16 +16,25 @@ hard image the course draws, over the pixels that count:
 
 The result reports every stage, and compares the last two: where a component moved between
 them (at sigma and 2 sigma, on the automatic schedule) by more than 3 of its standard
-errors, the standard error is marked not meaningful (it is dominated by model bias, not by the targets' noise). The
-same is said where the last stage's bias is above the noise. Only the last stage pays for
-the standard errors. Every stage runs the same compiled programs (sigma and gamma are
-traced inputs of ``Problem.data``).
+errors, the standard error is marked not meaningful (model bias dominates it, not the
+targets' noise). The same is said where the last stage's bias is above the noise. Only the
+last stage pays for the standard errors. Every stage runs the same compiled programs (sigma
+and gamma are traced inputs of ``Problem.data``).
 
-What a wide first stage buys depends on the target. Against a hard image, a wide blur is a
-model far from it (at 4 pixels the teapot's soft image is 9e-2 rms from its hard one, 80
-times an 8-bit target's noise), and its stages can move what the image pins down (the
-camera, the specular term) further off before the narrow stages start; a schedule from 1
-pixel or less then does better. ``--schedule`` is not on by default.
+Why these choices (the teapot, 128 px, against its own hard 8-bit render, from a camera 0.4
+off, a lookat 0.2 off and a fov 2 degrees off; ``issues`` 11):
+- The stages need K of 8 or more. At K = 4, candidates past the K fade out wherever a pixel
+  has more (half the pixels of the 48-pixel torus), and the loss ripples: its gradient in
+  the fov changes sign within 1/8 degree. K = 4 fits ended 0.5 to 0.7 off, K = 8 fits 0.1.
+- Wide first stages hurt against a hard target: at 4 pixels the soft image is 9e-2 rms
+  from the hard one (80 times the noise), and 4 and 2 pixel stages moved the camera to 1.7
+  off. SCHEDULE_START is 0.5 pixels.
+- gamma goes down with sigma (0.02 sigma): a gamma of 0.002 sigma from the start ended in a
+  local minimum 1.9 off.
+- What is left is the camera's distance against its fov (the image barely changes when
+  both move together): the soft model's bias moves the fit along that line, 0.33 off at
+  sigma 0.5 and 0.10 at 1/16. No schedule reached the model bias of the noise; the result
+  says so.
 
 Each stage steps in u scaled by the Jacobian's column norms at its start
 (``jacobian_scale``): a fov in degrees, a camera position in scene units and a log
@@ -45,9 +54,9 @@ from .errors import FitArgumentError
 from .solvers import FitResult, _degenerate_corner, _fill_params, solve
 from .uncertainty import analyse, jacobian
 
-SCHEDULE_START = 4.0  # pixels: the first stage's blur
+SCHEDULE_START = 0.5  # pixels: the first stage's blur
 SCHEDULE_FLOOR = 1.0 / 16  # pixels: the narrowest stage
-STAGE_STEPS = 30  # the most steps of a stage before the last
+STAGE_STEPS = 60  # the most steps of a stage before the last
 BIAS_SIGMAS = 3.0  # a shift between the last two stages above this many standard errors
 
 

@@ -72,8 +72,9 @@ def test_a_schedule_fits_the_field_of_view_and_reports_its_bias():
     bias = result.bias
     assert bias["model_bias"] == biases[-1] and bias["noise"] == problem.noise_floor
     assert len(bias["shift_in_stderr"]) == len(result.q)
-    # From 3 degrees off to within 1 (0.46 measured: each stage stops at its 30 steps while
-    # fov still moves); the rmse stays far above the noise, and the result says so.
+    # From 3 degrees off to within 1 (0.43 measured: at K = 4 half of this torus' pixels hold
+    # more candidates than K, and the loss ripples); the rmse stays far above the noise, and
+    # the result says so.
     assert abs(result.params["camera"]["fov"] - fov) < 1.0
     if result.rmse > 10 * problem.noise_floor:
         assert not result.converged and "times the targets' quantisation noise" in result.message
