@@ -35,6 +35,9 @@ off, a lookat 0.2 off and a fov 2 degrees off; ``issues`` 11):
   both move together): the soft model's bias moves the fit along that line, 0.33 off at
   sigma 0.5 and 0.10 at 1/16. No schedule reached the model bias of the noise; the result
   says so.
+- At 256 px against the course's own image, the automatic schedule at K = 8 ends with the
+  camera 0.033 off, Kd within 4e-4 and Ks within 1.3e-3, its bias 2.9e-3 (2.6 times the
+  noise), and marks every standard error (0.0003 for the camera) not meaningful.
 
 Each stage steps in u scaled by the Jacobian's column norms at its start
 (``jacobian_scale``): a fov in degrees, a camera position in scene units and a log
@@ -208,6 +211,9 @@ def _judge(result, stages, previous, noise) -> None:
         "shift_in_stderr": None if in_se is None else [float(x) for x in in_se],
     }  # fmt: skip
     result.stages = stages
+    if dominated.any() and result.converged:  # converged, to the soft model's optimum
+        result.message += ("; that is the soft model's optimum, and model bias dominates its "
+                           "standard errors: the values may be off by more than them")  # fmt: skip
     if dominated.any():
         result.q_meaningful = np.asarray(result.q_meaningful, bool) & ~dominated
         _fill_params(result, result.q, result.q_stderr, result.q_meaningful)

@@ -86,6 +86,8 @@ def test_a_schedule_fits_the_field_of_view_and_reports_its_bias():
     assert np.all(covered | ~meaningful), (result.q - truth, result.q_stderr, meaningful)
     if not np.all(covered):
         assert bias["dominated"] and "model bias dominates" in bias["message"], bias
+    if bias["dominated"] and result.converged:  # a converged message says what it converged to
+        assert "model bias dominates its standard errors" in result.message, result.message
     if bias["model_bias"] > bias["noise"]:
         assert bias["dominated"] and not np.any(meaningful)
     # One history over the stages, numbered on, in time order.
