@@ -36,8 +36,12 @@ off, a lookat 0.2 off and a fov 2 degrees off; ``issues`` 11):
   sigma 0.5 and 0.10 at 1/16. No schedule reached the model bias of the noise; the result
   says so.
 - At 256 px against the course's own image, the automatic schedule at K = 8 ends with the
-  camera 0.033 off, Kd within 4e-4 and Ks within 1.3e-3, its bias 2.9e-3 (2.6 times the
-  noise), and marks every standard error (0.0003 for the camera) not meaningful.
+  camera 0.033 off (0.10, 0.062, 0.044, 0.033 after each stage), Kd within 4e-4 and Ks
+  within 1.3e-3, its bias 2.9e-3 (2.6 times the noise), every standard error (0.0003 for
+  the camera) marked not meaningful. That is not the soft model's optimum: each stage ends
+  by LM's steps no longer lowering the loss, at an rmse of 5.8e-3, where the truth's is
+  3.0e-3 (at 1/32 px, the camera still 0.032 off). ``short_of_optimum`` says so: not
+  converged.
 
 Each stage steps in u scaled by the Jacobian's column norms at its start
 (``jacobian_scale``): a fov in degrees, a camera position in scene units and a log
@@ -61,6 +65,10 @@ SCHEDULE_START = 0.5  # pixels: the first stage's blur
 SCHEDULE_FLOOR = 1.0 / 16  # pixels: the narrowest stage
 STAGE_STEPS = 60  # the most steps of a stage before the last
 BIAS_SIGMAS = 3.0  # a shift between the last two stages above this many standard errors
+# An rmse above this many times sqrt(noise^2 + bias^2) has stopped short of the soft model's
+# optimum. At the course's teapot (256 px, sigma 1/32 px) the truth's rmse is 1.12 times that
+# (the rest: the background's 8-bit bin), and a fit stalled 0.03 from it, 1.85 times.
+SHORT_FACTOR = 1.5
 
 
 def sigmas(start: float = SCHEDULE_START, floor: float = SCHEDULE_FLOOR) -> list[float]:
@@ -179,6 +187,20 @@ def solve_schedule(problem, solver: str = "lm", schedule=None, *, max_steps=None
     return result
 
 
+def short_of_optimum(rmse: float, bias: float, noise: float | None) -> str | None:
+    """Why a fit whose rmse the targets' noise and the model's bias do not explain has not
+    converged (None where they explain it, or the noise is unknown)."""
+    if noise is None:
+        return None
+    expected = math.hypot(noise, bias)
+    if rmse <= SHORT_FACTOR * expected:
+        return None
+    return (f"not converged: rmse {rmse:.3e} is {rmse / expected:.1f} times what the targets' noise "
+            f"and the soft model's bias explain ({expected:.2e}): the fit stopped short of the "
+            "model's optimum (a local minimum, or steps that no longer lower the loss); try a "
+            "schedule with more stages or a start nearer the answer")  # fmt: skip
+
+
 def _judge(result, stages, previous, noise) -> None:
     """Mark the standard errors that model bias dominates; record it in result.bias."""
     bias = stages[-1]["model_bias"]
@@ -211,6 +233,9 @@ def _judge(result, stages, previous, noise) -> None:
         "shift_in_stderr": None if in_se is None else [float(x) for x in in_se],
     }  # fmt: skip
     result.stages = stages
+    short = short_of_optimum(result.rmse, bias, noise) if result.converged else None
+    if short:
+        result.converged, result.message = False, short
     if dominated.any() and result.converged:  # converged, to the soft model's optimum
         result.message += ("; that is the soft model's optimum, and model bias dominates its "
                            "standard errors: the values may be off by more than them")  # fmt: skip

@@ -10,7 +10,8 @@ import pytest
 
 from diffgz.presets import default_scene
 from fitting import FitError, build_problem, solve, synthetic_target
-from fitting.schedule import SCHEDULE_FLOOR, SCHEDULE_START, parse_schedule, sigmas, solve_schedule
+from fitting.schedule import (SCHEDULE_FLOOR, SCHEDULE_START, parse_schedule, short_of_optimum, sigmas,
+                              solve_schedule)  # fmt: skip
 
 
 def test_schedules_parse_and_bad_ones_say_why():
@@ -24,6 +25,16 @@ def test_schedules_parse_and_bad_ones_say_why():
             parse_schedule(bad)
     with pytest.raises(FitError, match="expected 0 < floor <= start"):
         sigmas(1.0, 2.0)
+
+
+def test_a_stop_that_noise_and_bias_do_not_explain_is_not_converged():
+    """The teapot's figures (256 px, sigma 1/32): at the truth rmse 3.0e-3 with a model bias of
+    2.4e-3; a fit that stalled 0.03 from it, rmse 5.8e-3 with a bias of 2.9e-3."""
+    noise = 1.128e-3
+    assert short_of_optimum(3.0e-3, 2.4e-3, noise) is None
+    why = short_of_optimum(5.76e-3, 2.9e-3, noise)
+    assert why.startswith("not converged: rmse 5.760e-03 is 1.9 times") and "short of" in why
+    assert short_of_optimum(1.0, 0.0, None) is None  # float targets: no known noise
 
 
 def test_a_schedule_needs_a_soft_fit_that_moves_the_camera():
