@@ -27,8 +27,8 @@ off, a lookat 0.2 off and a fov 2 degrees off; ``issues`` 11):
   has more (half the pixels of the 48-pixel torus), and the loss ripples: its gradient in
   the fov changes sign within 1/8 degree. K = 4 fits ended 0.5 to 0.7 off, K = 8 fits 0.1.
 - Wide first stages hurt against a hard target: at 4 pixels the soft image is 9e-2 rms
-  from the hard one (80 times the noise), and 4 and 2 pixel stages moved the camera to 1.7
-  off. SCHEDULE_START is 0.5 pixels.
+  from the hard one (80 times the noise), and 4 and 2 pixel stages (at K = 4; not tried at
+  K = 8) moved the camera to 1.7 off. SCHEDULE_START is 0.5 pixels.
 - gamma goes down with sigma (0.02 sigma): a gamma of 0.002 sigma from the start ended in a
   local minimum 1.9 off.
 - What is left is the camera's distance against its fov (the image barely changes when
