@@ -175,10 +175,10 @@ class ParamSpec:
             value = init.get(f.name)
             if f.type.bijector is bj.PLANE:  # the lookat seen from the (initial) camera
                 value = f.value(scene) if value is None else value
-                eye = init.get("camera", host_camera(scene).position)
+                camera = host_camera(scene)
                 try:
-                    eye = np.broadcast_to(eye, (3,))
-                    parts.append(bj.plane_offsets(value, eye, host_camera(scene), f.name))
+                    eye = np.broadcast_to(init.get("camera", camera.position), (3,))
+                    parts.append(bj.plane_offsets(value, eye, camera, f.name))
                 except FitError as err:
                     raise FitArgumentError(f"--init {err}") from None
                 continue

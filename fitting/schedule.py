@@ -181,8 +181,8 @@ def solve_schedule(problem, solver: str = "lm", schedule=None, *, max_steps=None
     corner = _degenerate_corner(staged.spec, q, ident)
     if corner:
         result.converged, result.message = False, corner
-    _fill_params(result, q, se, meaningful)
-    _judge(result, stages, previous, noise)
+    _judge(result, stages, previous, noise)  # marks what model bias dominates, then one fill
+    _fill_params(result, q, se, result.q_meaningful)
     result.analysis_s = time.perf_counter() - t_end + sum(s["analysis_s"] for s in stages)
     return result
 
@@ -202,7 +202,8 @@ def short_of_optimum(rmse: float, bias: float, noise: float | None) -> str | Non
 
 
 def _judge(result, stages, previous, noise) -> None:
-    """Mark the standard errors that model bias dominates; record it in result.bias."""
+    """Mark the standard errors that model bias dominates (``q_meaningful``, before
+    ``_fill_params`` nests it); record it in result.bias."""
     bias = stages[-1]["model_bias"]
     se = np.asarray(result.q_stderr, float)
     shift = np.abs(np.asarray(result.q, float) - previous) if previous is not None else None
@@ -239,9 +240,7 @@ def _judge(result, stages, previous, noise) -> None:
     if dominated.any() and result.converged:  # converged, to the soft model's optimum
         result.message += ("; that is the soft model's optimum, and model bias dominates its "
                            "standard errors: the values may be off by more than them")  # fmt: skip
-    if dominated.any():
-        result.q_meaningful = np.asarray(result.q_meaningful, bool) & ~dominated
-        _fill_params(result, result.q, result.q_stderr, result.q_meaningful)
+    result.q_meaningful = np.asarray(result.q_meaningful, bool) & ~dominated
 
 
 def _say(progress):
