@@ -11,7 +11,7 @@ kind of field (``fields.FIELDS`` names the kind of each).
                                       scene's value is their unit vector
     plane      u                      two offsets (scene units) in the plane through the
                                       scene's lookat across its line of sight, along the
-                                      camera's right and up (``plane_frame``): the scene's
+                                      image's right and up (``plane_frame``): the scene's
                                       value is that point; a lookat moved along the line of
                                       sight renders the same image, so it has two degrees of
                                       freedom, not three
@@ -90,15 +90,22 @@ def angles_to_direction(q):
 
 
 def plane_frame(camera, xp=np):
-    """(origin, right, up) of the lookat plane of a camera (its lookat, and unit vectors
-    across its line of sight: right = sight x worldup, up = right x sight); xp: numpy for
-    host values, jax.numpy under a trace."""
+    """(origin, right, up) of the lookat plane of a camera: its lookat, and the rows X and Y
+    of ``diffgz.camera.Xiw`` (the image's right and up, across the line of sight Z):
+
+        Z = unit(lookat - position),  Y = unit(up - (up.Z) Z),  X = Y x Z
+
+    A worldup along the line of sight gives X = Y = 0 (offsets that move nothing), never NaN.
+    xp: numpy for host values (float64), jax.numpy under a trace."""
+    def unit(v):
+        squared = xp.sum(v * v)
+        positive = squared > 0
+        return v * xp.where(positive, 1 / xp.sqrt(xp.where(positive, squared, 1)), 0)
+
     origin = camera.lookat
-    sight = origin - camera.position
-    sight = sight / xp.sqrt(xp.sum(sight * sight))
-    right = xp.cross(sight, camera.worldup)
-    right = right / xp.sqrt(xp.sum(right * right))
-    return origin, right, xp.cross(right, sight)
+    sight = unit(origin - camera.position)
+    up = unit(camera.worldup - xp.sum(camera.worldup * sight) * sight)
+    return origin, xp.cross(up, sight), up
 
 
 def plane_point(q, camera, xp=np):
@@ -113,7 +120,7 @@ def plane_offsets(point, eye, camera, label: str) -> np.ndarray:
     from .errors import FitError
 
     origin, right, up = plane_frame(camera)
-    sight = np.cross(up, right)
+    sight = np.cross(right, up)
     ray = np.asarray(point, float) - eye
     along = float(ray @ sight)
     if not along > 1e-12 * max(np.linalg.norm(ray), 1e-300):

@@ -3,11 +3,14 @@ reading and setting the scene and the result's nesting are derived."""
 
 from __future__ import annotations
 
+import types
+
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
+import diffgz.camera
 from diffgz.presets import default_scene
 from fitting.errors import FitError
 from fitting.bijectors import plane_frame
@@ -56,7 +59,7 @@ def test_q_u_and_the_scene_round_trip_through_every_bijector(scene):
     for name in names:
         assert np.allclose(field(name).value(applied), field(name).value(scene), atol=1e-6), name
     # Traceable: the gradient reaches q through the field's path, and only there (the lookat's
-    # offsets move it along the camera's right and up).
+    # offsets move it along the image's right and up).
     g = np.asarray(jax.grad(lambda q: jnp.sum(spec.apply(scene, q).camera.lookat))(jnp.asarray(q)))
     lookat = spec.components.index("lookat[u]")
     _, right, up = plane_frame(host_camera(scene))
@@ -91,3 +94,25 @@ def test_a_lookat_has_the_two_degrees_of_freedom_the_image_sees(scene):
     np.testing.assert_allclose(p, aim, atol=1e-5)
     with pytest.raises(FitError, match="not lie in front of the scene's camera"):
         spec.q_of_scene(scene, {"lookat": 2 * camera.position - origin})
+
+
+def test_the_lookat_plane_is_the_images_right_and_up(scene):
+    """plane_frame's right and up are the rows X and Y of the camera's Xiw (on the host in
+    float64 and traced), so lookat[u] > 0 moves what the camera sees to the image's left;
+    a worldup along the line of sight gives finite axes and gradients, not NaN."""
+    camera = host_camera(scene)
+    R = np.asarray(diffgz.camera.Xiw(camera.position, camera.lookat, camera.worldup))[:3, :3]
+    for xp in (np, jnp):
+        _, right, up = plane_frame(camera, xp)
+        np.testing.assert_allclose(np.asarray(right), R[0], atol=1e-6)
+        np.testing.assert_allclose(np.asarray(up), R[1], atol=1e-6)
+    def with_up(up):
+        return types.SimpleNamespace(**{**vars(camera), "worldup": up})
+
+    along = camera.lookat - camera.position
+    for xp in (np, jnp):
+        _, right, up = plane_frame(with_up(along), xp)
+        # At most a rounding error's direction, as in Xiw: finite either way.
+        assert np.all(np.isfinite(np.asarray(right))) and np.all(np.isfinite(np.asarray(up)))
+    grad = jax.grad(lambda w: jnp.sum(plane_frame(with_up(w), jnp)[1]))
+    assert np.all(np.isfinite(np.asarray(grad(jnp.asarray(along, jnp.float32)))))
