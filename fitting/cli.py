@@ -58,6 +58,10 @@ def _parser():
                    help="soft fits that move the camera: sigmas from coarse to fine, each stage starting from the "
                         "last, e.g. 0.5,0.25,0.125 (auto: 0.5 px halved down to 1/16, stopping where the soft "
                         "model's bias is below the target's noise); the result reports each stage's model bias")
+    p.add_argument("--correct", type=int, default=None, metavar="N",
+                   help="with --schedule: at most N bias-correction rounds after the last stage, fitting the soft "
+                        "model to the target plus its bias against the hard render (0: none; default "
+                        "fitting.schedule.CORRECT_ROUNDS)")
     p.add_argument("--K", type=int, default=DEFAULT_K,
                    help="soft mode: candidates kept per pixel (a camera fit needs 8 or more)")
     p.add_argument("--max-steps", type=int, default=None)
@@ -89,7 +93,7 @@ def _fit(args) -> int:
 
     from .errors import FitArgumentError
     from .problem import build_problem, synthetic_target
-    from .schedule import parse_schedule, solve_schedule
+    from .schedule import CORRECT_ROUNDS, parse_schedule, solve_schedule
     from .solvers import solve, solve_starts
 
     dtype = jnp.float64 if args.float64 else jnp.float32
@@ -102,6 +106,8 @@ def _fit(args) -> int:
         raise FitArgumentError(f"--starts {args.starts}: expected a positive number of starts")
     if args.K < 1:
         raise FitArgumentError(f"--K {args.K}: expected a positive number of candidates per pixel")
+    if args.correct is not None and args.correct < 0:
+        raise FitArgumentError(f"--correct {args.correct}: expected 0 or more rounds")
     schedule = parse_schedule(args.schedule)
     t0 = time.perf_counter()
     if args.scene is None:
@@ -139,7 +145,8 @@ def _fit(args) -> int:
     t_solve = time.perf_counter()
     if schedule is not None:
         result = solve_schedule(problem, args.solver, schedule, max_steps=args.max_steps,
-                                progress=not args.quiet)
+                                progress=not args.quiet,
+                                correct=CORRECT_ROUNDS if args.correct is None else args.correct)
         runs = [result]
     elif args.starts == 1:
         result = solve(problem, args.solver, max_steps=args.max_steps, progress=not args.quiet)
@@ -157,6 +164,10 @@ def _fit(args) -> int:
             print(f"  stage {k + 1}: sigma {st['sigma']:g} px, gamma {st['gamma']:.3g}: "
                   f"{st['iterations']} iterations, rmse {st['rmse']:.3e}, "
                   f"model bias {st['model_bias']:.3e}")
+        for c in result.corrections:
+            print(f"  bias correction {c['round']}: {c['iterations']} iterations, "
+                  f"hard rmse {c['hard_rmse']:.3e}" + (f" (expected {c['expected_rmse']:.3e})"
+                                                       if c["expected_rmse"] else ""))  # fmt: skip
         print(result.bias["message"])
     ident = result.identifiability
     print(f"identifiability: rank {ident['rank']} of {ident['n_params']}, condition {ident['condition']:.3g}")
@@ -165,12 +176,16 @@ def _fit(args) -> int:
     record = result.to_json()
     stem = out.with_suffix("")
     render_path, residual_path = Path(f"{stem}.render.png"), Path(f"{stem}.residual.png")
-    image = np.asarray(problem.render(result.q))
+    # A scheduled fit's target is a hard image, and its soft stages only a way there: show
+    # the hard render at its values (what its bias correction fits).
+    hard = result.stages is not None
+    image = np.asarray(problem.render(result.q, mode="hard" if hard else None))
     write_image(render_path, np.asarray(diffgz.display(image)))
     residual = np.clip(0.5 + RESIDUAL_GAIN * (image - np.asarray(problem.data.targets[0])), 0, 1)
     write_image(residual_path, np.asarray(diffgz.display(residual)))
     scene_path = _write_scene(Path(f"{stem}.scene.json"), problem, result, scenes[0], args.scene)
     record["images"] = {"render": str(render_path), "residual": str(residual_path),
+                        "render_mode": "hard" if hard else problem.mode,
                         "residual_encoding": f"0.5 + {RESIDUAL_GAIN} * (render - target)"}  # fmt: skip
     record["scene"] = str(scene_path)
     out.write_text(json.dumps(record, indent=1, allow_nan=False, default=_json_default))

@@ -52,8 +52,8 @@ class Problem:
     data: Data
     q0: np.ndarray  # the initial q
     mode: str
-    sigma: float
-    gamma: float
+    sigma: float  # the soft mode's values as given; ``data`` holds them as traced arrays of
+    gamma: float  # the scene's dtype (float32 rounds 0.01), which the programs read
     K: int
     sources: tuple  # where each target came from
     encodings: tuple

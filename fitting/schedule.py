@@ -57,29 +57,34 @@ import time
 
 import numpy as np
 
+from diffgz.images import background_color
+
 from .errors import FitArgumentError
 from .solvers import FitResult, _degenerate_corner, _fill_params, solve
 from .uncertainty import analyse, jacobian
 
 SCHEDULE_START = 0.5  # pixels: the first stage's blur
-SCHEDULE_FLOOR = 1.0 / 16  # pixels: the narrowest stage
+SCHEDULE_FLOOR = 1.0 / 32  # pixels: the narrowest stage
+SCHEDULE_STEP = 0.5  # halvings of sigma from one stage to the next (sqrt 2)
 STAGE_STEPS = 60  # the most steps of a stage before the last
 BIAS_SIGMAS = 3.0  # a shift between the last two stages above this many standard errors
 # An rmse above this many times sqrt(noise^2 + bias^2) has stopped short of the soft model's
 # optimum. At the course's teapot (256 px, sigma 1/32 px) the truth's rmse is 1.12 times that
 # (the rest: the background's 8-bit bin), and a fit stalled 0.03 from it, 1.85 times.
 SHORT_FACTOR = 1.5
+CORRECT_ROUNDS = 4  # the most bias-correction rounds after the last stage (``corrected``)
+CORRECT_STEPS = 25  # the most steps of a round
+CORRECT_GAIN = 0.02  # a round that lowers the hard rmse by less than this is a fixed point
 
 
 def sigmas(start: float = SCHEDULE_START, floor: float = SCHEDULE_FLOOR) -> list[float]:
-    """The automatic schedule: start, start / 2, ... down to floor (inclusive)."""
+    """The automatic schedule: start / 2^(k SCHEDULE_STEP), k = 0, 1, ... down to floor
+    (inclusive)."""
     if not (0 < floor <= start) or not math.isfinite(start):
         raise FitArgumentError(f"a schedule from sigma {start:g} to {floor:g}: "
                                "expected 0 < floor <= start")
-    out = [float(start)]
-    while out[-1] / 2 >= floor * (1 - 1e-9):
-        out.append(out[-1] / 2)
-    return out
+    count = int(math.floor(math.log2(start / floor) / SCHEDULE_STEP + 1e-9))
+    return [float(start) / 2 ** (k * SCHEDULE_STEP) for k in range(count + 1)]
 
 
 def parse_schedule(text: str) -> list[float] | None:
@@ -100,16 +105,60 @@ def parse_schedule(text: str) -> list[float] | None:
     return values
 
 
+def _renders(problem, q):
+    """Per view: its soft and hard float images at q (float64), its target and its mask."""
+    for view, (target, mask) in enumerate(zip(problem.data.targets, problem.data.masks)):
+        yield (np.asarray(problem.render(q, view), np.float64),
+               np.asarray(problem.render(q, view, mode="hard"), np.float64),
+               np.asarray(target, np.float64), np.asarray(mask, np.float64))  # fmt: skip
+
+
 def model_bias(problem, q) -> float:
     """rms over the pixels that count of the soft render at q minus the hard one (float64)."""
     total, count = 0.0, 0.0
-    for view, mask in enumerate(problem.data.masks):
-        soft = np.asarray(problem.render(q, view), np.float64)
-        hard = np.asarray(problem.render(q, view, mode="hard"), np.float64)
-        m = np.asarray(mask, np.float64)
+    for soft, hard, _, m in _renders(problem, q):
         total += float(np.sum(m * (soft - hard) ** 2))
         count += float(np.sum(m)) * soft.shape[-1]
     return math.sqrt(total / max(count, 1.0))
+
+
+def corrected(problem, q):
+    """The problem whose targets carry the soft model's bias at q (deferred correction):
+
+        target' = target + mask (soft(q) - hard(q))
+
+    Its residual at q is the hard residual, hard(q) - target, and at a fixed point q* of
+    fitting the soft model to target' (then q moves no more) the soft Jacobian's normal
+    equations hold for that hard residual: J_soft^T (hard(q*) - target) = 0. The soft model
+    gives the derivatives; its bias no longer moves the answer. Same shapes, same programs."""
+    targets = tuple(problem.data.targets[v] + (m * (soft - hard)).astype(t.dtype)
+                    for v, (soft, hard, t, m) in enumerate(_renders(problem, q)))  # fmt: skip
+    data = dataclasses.replace(problem.data, targets=targets)
+    return dataclasses.replace(problem, data=data, q0=np.asarray(q, float))
+
+
+def hard_fit(problem, q, noise: float | None) -> tuple[float, float | None]:
+    """(rms over the pixels that count of hard(q) - target, and what it is expected to be at
+    the hard model's optimum), float64; the second is None where the noise is unknown.
+
+    Expected: the targets' noise where the hard render draws a triangle; where it draws
+    none (its colour is the background's), the background's own residual, which no value
+    changes (the course's background sits on a bin edge: -8/4095 read at the bin centre),
+    up to half a quantisation bin (a bin is sqrt(12) noise wide): a larger one is a
+    silhouette out of place, not the target's rounding."""
+    total = expected = count = 0.0
+    half_bin = None if noise is None else noise * 12**0.5 / 2
+    for view, (_, hard, target, m) in enumerate(_renders(problem, q)):
+        background = np.asarray(background_color(problem.data.scenes[view].background), float)
+        empty = np.all(np.abs(hard - background) < 1e-6, axis=-1, keepdims=True)
+        squared = m * (hard - target) ** 2
+        total += float(np.sum(squared))
+        if half_bin is not None:
+            bin_rounding = np.minimum(squared, m * half_bin**2)
+            expected += float(np.sum(np.where(empty, bin_rounding, m * noise**2)))
+        count += float(np.sum(m)) * hard.shape[-1]
+    count = max(count, 1.0)
+    return math.sqrt(total / count), (None if noise is None else math.sqrt(expected / count))
 
 
 def jacobian_scale(problem, q) -> np.ndarray:
@@ -126,64 +175,102 @@ def jacobian_scale(problem, q) -> np.ndarray:
 
 
 def solve_schedule(problem, solver: str = "lm", schedule=None, *, max_steps=None,
-                   progress=None, stage_steps: int = STAGE_STEPS, truth=None) -> FitResult:
+                   progress=None, stage_steps: int = STAGE_STEPS, truth=None,
+                   correct: int = CORRECT_ROUNDS) -> FitResult:
     """``solve`` over a decreasing schedule of sigmas (default ``sigmas()``), each stage from
-    the last one's q; returns the last stage's result, with ``result.stages`` (one dict per
-    stage) and ``result.bias`` (the model bias against the noise, and the
-    shift from the stage before the last, in standard errors)."""
+    the last one's q, then up to ``correct`` rounds of bias correction at the last sigma
+    (``corrected``; none where the last stage's model bias is below the noise); returns the
+    result with ``result.stages`` (one dict per stage), ``result.corrections`` (one per
+    round) and ``result.bias`` (the model bias against the noise, and the shift from the
+    stage or round before the last, in standard errors)."""
     schedule = sigmas() if schedule is None else list(schedule)
     if not schedule:
         raise FitArgumentError("an empty sigma schedule")
+    if correct < 0:
+        raise FitArgumentError(f"{correct} bias-correction rounds: expected 0 or more")
     say = _say(progress)
     ratio = problem.gamma / problem.sigma
     noise = problem.noise_floor
-    stages, q, previous = [], np.asarray(problem.q0, float), None
-    compile_s = wall_s = 0.0
+    stages, rounds, q, previous = [], [], np.asarray(problem.q0, float), None
+    clock = {"compile_s": 0.0, "wall_s": 0.0}
     history = []
-    result = None
+
+    def run(staged, q, steps, stage):
+        r = solve(staged, solver, max_steps=steps, progress=progress, truth=truth,
+                  uncertainty=False, scale=jacobian_scale(staged, q))  # fmt: skip
+        offset, first = (history[-1]["time_s"] if history else 0.0), len(history)
+        history.extend([dict(e, time_s=e["time_s"] + offset, iter=first + i, stage=stage)
+                        for i, e in enumerate(r.history[1:] if history else r.history)])  # fmt: skip
+        clock["compile_s"] += r.compile_s
+        clock["wall_s"] += r.wall_s
+        return r
+
     for k, sigma in enumerate(schedule):
+        t_stage = time.perf_counter()
         staged = problem.with_blur(sigma, sigma * ratio, q)
         last = k == len(schedule) - 1
-        t_stage = time.perf_counter()
         say(f"stage {k + 1} of at most {len(schedule)}: sigma {sigma:g} px, "
             f"gamma {sigma * ratio:.3g}")
-        steps = max_steps if last else min(stage_steps, max_steps or stage_steps)
-        scale = jacobian_scale(staged, q)
-        t_scale = time.perf_counter() - t_stage
-        r = solve(staged, solver, max_steps=steps, progress=progress, truth=truth,
-                  uncertainty=False, scale=scale)
-        t_bias = time.perf_counter()
+        r = run(staged, q, max_steps if last else min(stage_steps, max_steps or stage_steps), k)
         bias = model_bias(staged, r.q)
         below = noise is not None and bias <= noise
+        spent = time.perf_counter() - t_stage
         stages.append({
             "sigma": sigma, "gamma": sigma * ratio, "iterations": r.iterations, "loss": r.loss,
             "rmse": r.rmse, "model_bias": bias, "converged": r.converged, "message": r.message,
-            "time_s": time.perf_counter() - t_stage, "q": [float(x) for x in r.q],
-            "analysis_s": r.analysis_s + t_scale + time.perf_counter() - t_bias,
+            "time_s": spent, "q": [float(x) for x in r.q],
+            "analysis_s": spent - r.compile_s - r.wall_s,  # the rest: scale, bias, checks
         })  # fmt: skip
         say(f"  sigma {sigma:g}: {r.iterations} iterations, rmse {r.rmse:.3e}, "
             f"model bias {bias:.3e}" + (f" (noise {noise:.3e})" if noise is not None else ""))
-        offset = history[-1]["time_s"] if history else 0.0
-        history += [dict(e, time_s=e["time_s"] + offset, iter=len(history) + i, stage=k)
-                    for i, e in enumerate(r.history[1:] if history else r.history)]  # fmt: skip
-        compile_s += r.compile_s
-        wall_s += r.wall_s
         previous, q, result = (q if k else None), np.asarray(r.q, float), r
         if below or last:
             break
+    if correct and not below:
+        t_round = time.perf_counter()
+        hard_rmse, expected = hard_fit(staged, q, noise)
+        for k in range(correct):
+            say(f"bias correction {k + 1} of at most {correct}: at sigma {staged.sigma:g} px, "
+                f"hard rmse {hard_rmse:.3e}" + (f" (expected {expected:.3e})" if expected else ""))
+            r = run(corrected(staged, q), q, CORRECT_STEPS, f"correction {k + 1}")
+            rmse_k, expected = hard_fit(staged, r.q, noise)
+            gain = 1 - rmse_k / hard_rmse
+            spent = time.perf_counter() - t_round
+            rounds.append({
+                "round": k + 1, "sigma": staged.sigma, "iterations": r.iterations,
+                "hard_rmse": rmse_k, "expected_rmse": expected, "gain": gain,
+                "time_s": spent, "q": [float(x) for x in r.q],
+                "analysis_s": spent - r.compile_s - r.wall_s,  # renders, scale, checks
+            })  # fmt: skip
+            say(f"  correction {k + 1}: {r.iterations} iterations, hard rmse {rmse_k:.3e}")
+            t_round = time.perf_counter()
+            if gain > 0:  # keep the best iterate of the hard residual
+                previous, q, hard_rmse = q, np.asarray(r.q, float), rmse_k
+            if gain < CORRECT_GAIN:
+                break
+        staged = corrected(staged, q)  # its residual at q: the hard one
+        n_res = staged.n_residuals
+        result = dataclasses.replace(result, q=q, loss=0.5 * hard_rmse**2 * n_res, rmse=hard_rmse)
+        result.converged = bool(rounds[-1]["gain"] < CORRECT_GAIN)
+        result.message = ("converged: bias correction reached a fixed point (a round lowered the "
+                          f"hard rmse by {max(rounds[-1]['gain'], 0):.1%}, below "
+                          f"{CORRECT_GAIN:.0%})") if result.converged else (
+            f"not converged: {len(rounds)} bias-correction rounds were still lowering the hard "
+            f"rmse (the last by {rounds[-1]['gain']:.1%}); try more (--correct)")  # fmt: skip
     t_end = time.perf_counter()
     ident, se, meaningful = analyse(staged, q)  # the last stage's standard errors only
     result = dataclasses.replace(
         result, problem=staged, identifiability=ident, q_stderr=se, q_meaningful=meaningful,
-        iterations=sum(s["iterations"] for s in stages), history=history, compile_s=compile_s,
-        wall_s=wall_s,
+        iterations=sum(s["iterations"] for s in stages + rounds), history=history,
+        compile_s=clock["compile_s"], wall_s=clock["wall_s"],
     )  # fmt: skip
     corner = _degenerate_corner(staged.spec, q, ident)
     if corner:
         result.converged, result.message = False, corner
-    _judge(result, stages, previous, noise)  # marks what model bias dominates, then one fill
+    _judge(result, stages, rounds, previous, noise)  # marks what model bias dominates
     _fill_params(result, q, se, result.q_meaningful)
-    result.analysis_s = time.perf_counter() - t_end + sum(s["analysis_s"] for s in stages)
+    result.analysis_s = (time.perf_counter() - t_end
+                         + sum(s["analysis_s"] for s in stages + rounds))  # fmt: skip
     return result
 
 
@@ -201,46 +288,73 @@ def short_of_optimum(rmse: float, bias: float, noise: float | None) -> str | Non
             "schedule with more stages or a start nearer the answer")  # fmt: skip
 
 
-def _judge(result, stages, previous, noise) -> None:
+def _judge(result, stages, rounds, previous, noise) -> None:
     """Mark the standard errors that model bias dominates (``q_meaningful``, before
-    ``_fill_params`` nests it); record it in result.bias."""
+    ``_fill_params`` nests it); record it in result.bias. After bias correction (rounds)
+    the soft model's bias no longer enters the residual: what is left to judge is whether
+    the rounds had settled (the last one's shift in standard errors) and the hard rmse
+    against what the noise and the background leave (``hard_fit``)."""
     bias = stages[-1]["model_bias"]
     se = np.asarray(result.q_stderr, float)
     shift = np.abs(np.asarray(result.q, float) - previous) if previous is not None else None
     in_se = shift / np.where(np.isfinite(se) & (se > 0), se, np.inf) if shift is not None else None
     dominated = np.zeros(se.shape, bool)
     notes = []
-    if noise is not None and bias > noise:
+    if noise is not None and bias > noise and not rounds:
         dominated[:] = True
         notes.append(f"the soft model's bias ({bias:.2e} rms at sigma {stages[-1]['sigma']:g} px) "
                      f"is above the targets' noise ({noise:.2e})")
     if in_se is not None and np.any(in_se > BIAS_SIGMAS):
         dominated |= in_se > BIAS_SIGMAS
         names = [c for c, d in zip(result.problem.spec.components, in_se > BIAS_SIGMAS) if d]
-        notes.append(f"the stage before, at sigma {stages[-2]['sigma']:g} px, differs in "
-                     f"{', '.join(names)} by more than {BIAS_SIGMAS:g} standard errors")
+        before = ("the bias-correction round before" if len(rounds) > 1 else
+                  "the last stage" if rounds else f"the stage before, at sigma {stages[-2]['sigma']:g} px")
+        notes.append(f"{before} differs in {', '.join(names)} by more than {BIAS_SIGMAS:g} "
+                     "standard errors")
     if noise is None:
         notes.append("the targets' noise is unknown (float images): "
                      "the bias is not compared with it")
-    if dominated.any():
+    # Not at an optimum: no standard error of it means anything.
+    if rounds:
+        short = short_of_hard_optimum(result.rmse, rounds[-1]["expected_rmse"])
+    else:
+        short = short_of_optimum(result.rmse, bias, noise)
+    if short:
+        dominated[:] = True
+        message = "no standard error is meaningful: the fit is not at an optimum"
+    elif dominated.any():
         message = "model bias dominates the standard errors: " + "; ".join(notes)
     else:
         message = "the standard errors are not dominated by model bias"
-        message += f" ({notes[0]})" if notes else ""
+        message += f" ({'; '.join(notes)})" if notes else ""
+        if rounds:
+            message += (f" (bias-corrected: the soft model's {bias:.2e} rms at sigma "
+                        f"{stages[-1]['sigma']:g} px is taken out of the residual)")
     result.bias = {
         "model_bias": bias, "noise": noise, "sigma": stages[-1]["sigma"],
         "gamma": stages[-1]["gamma"], "dominated": bool(dominated.any()), "message": message,
+        "corrected": bool(rounds),
         "shift_from_previous_stage": None if shift is None else [float(x) for x in shift],
         "shift_in_stderr": None if in_se is None else [float(x) for x in in_se],
     }  # fmt: skip
     result.stages = stages
-    short = short_of_optimum(result.rmse, bias, noise) if result.converged else None
-    if short:
+    result.corrections = rounds
+    if short and result.converged:
         result.converged, result.message = False, short
     if dominated.any() and result.converged:  # converged, to the soft model's optimum
         result.message += ("; that is the soft model's optimum, and model bias dominates its "
                            "standard errors: the values may be off by more than them")  # fmt: skip
     result.q_meaningful = np.asarray(result.q_meaningful, bool) & ~dominated
+
+
+def short_of_hard_optimum(rmse: float, expected: float | None) -> str | None:
+    """Why a bias-corrected fit whose hard rmse is far above what the noise and the
+    background leave (``hard_fit``) has not converged (None where it is not, or unknown)."""
+    if expected is None or rmse <= SHORT_FACTOR * expected:
+        return None
+    return (f"not converged: the hard rmse {rmse:.3e} is {rmse / expected:.1f} times what the "
+            f"targets' noise and the background leave ({expected:.2e}): a local minimum, or a "
+            "scene that cannot match the target; try a start nearer the answer")  # fmt: skip
 
 
 def _say(progress):

@@ -80,6 +80,7 @@ class FitResult:
     analysis_s: float = 0.0  # after the iterations: standard errors, identifiability, checks
     stages: list | None = None  # a sigma schedule's stages (``schedule.solve_schedule``)
     bias: dict | None = None  # and its model bias against the targets' noise
+    corrections: list | None = None  # its bias-correction rounds (``schedule.corrected``)
 
     def table(self) -> str:
         """The fitted components: value, standard error, whether it is meaningful."""
@@ -110,7 +111,8 @@ class FitResult:
             "analysis_s": self.analysis_s,
             "identifiability": self.identifiability,
             "history": self.history,
-            **({"stages": self.stages, "bias": self.bias} if self.stages is not None else {}),
+            **({"stages": self.stages, "corrections": self.corrections, "bias": self.bias}
+               if self.stages is not None else {}),
         }
 
 

@@ -324,6 +324,7 @@ def test_solve_times_add_up_to_the_call():
     (["fit", "--out", "result.txt"], 2, "expected a .json path"),
     (["fit", "--schedule", "1,2"], 2, "--schedule 1,2: sigmas must decrease"),
     (["fit", "--K", "0"], 2, "--K 0: expected a positive number"),
+    (["fit", "--correct", "-1"], 2, "--correct -1: expected 0 or more rounds"),
     (["fit", "--schedule", "1,0.5"], 2, "--schedule needs --mode soft and a fit that moves the camera"),
     (["fit", "no-such-scene.json", "--target", "t.png"], 1, "cannot read scene file"),
 ])  # fmt: skip

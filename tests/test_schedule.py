@@ -5,19 +5,22 @@ from __future__ import annotations
 
 import time
 
+import jax.numpy as jnp
 import numpy as np
 import pytest
 
 from diffgz.presets import default_scene
 from fitting import FitError, build_problem, solve, synthetic_target
-from fitting.schedule import (SCHEDULE_FLOOR, SCHEDULE_START, parse_schedule, short_of_optimum, sigmas,
-                              solve_schedule)  # fmt: skip
+from fitting.schedule import SHORT_FACTOR as SHORT
+from fitting.schedule import (SCHEDULE_FLOOR, SCHEDULE_START, corrected, hard_fit, parse_schedule,
+                              short_of_hard_optimum, short_of_optimum, sigmas, solve_schedule)  # fmt: skip
 
 
 def test_schedules_parse_and_bad_ones_say_why():
     auto = parse_schedule("auto")
     assert auto == sigmas() and auto[0] == SCHEDULE_START and auto[-1] == SCHEDULE_FLOOR
-    assert all(b == a / 2 for a, b in zip(auto, auto[1:]))
+    assert all(abs(b - a / 2**0.5) < 1e-15 for a, b in zip(auto, auto[1:]))  # sqrt 2 steps
+    assert all(b == a / 2 for a, b in zip(auto, auto[2:]))
     assert parse_schedule("none") is None and parse_schedule("4,1,0.25") == [4.0, 1.0, 0.25]
     for bad, why in [("4,4", "must decrease"), ("1,2", "must decrease"), ("2,-1", "positive"),
                      ("2,x", "expected auto, none or sigmas"), ("nan", "positive")]:  # fmt: skip
@@ -35,6 +38,53 @@ def test_a_stop_that_noise_and_bias_do_not_explain_is_not_converged():
     why = short_of_optimum(5.76e-3, 2.9e-3, noise)
     assert why.startswith("not converged: rmse 5.760e-03 is 1.9 times") and "short of" in why
     assert short_of_optimum(1.0, 0.0, None) is None  # float targets: no known noise
+
+
+@pytest.fixture(scope="module")
+def fov_problem():
+    """The torus at 24 px against its own 8-bit hard render, fov and kd fitted in soft mode."""
+    scene = default_scene(24, 24)
+    target = synthetic_target(scene, quantize=True)
+    problem = build_problem(scene, target, "fov,kd", mode="soft", cache=False)
+    return scene, problem.with_blur(0.5, 0.01)
+
+
+def test_a_corrected_problem_has_the_hard_residual_at_its_q(fov_problem):
+    """Deferred correction: target + mask (soft - hard) at q, so the soft residual there is
+    the hard one; same shapes, so the same compiled programs."""
+    scene, problem = fov_problem
+    q = problem.spec.q_of_scene(scene) + np.array([1.5, 0.05, -0.05, 0.02])
+    fixed = corrected(problem, q)
+    hard = np.asarray(problem.render(q, mode="hard"), np.float64)
+    target = np.asarray(problem.data.targets[0], np.float64)
+    mask = np.asarray(problem.data.masks[0], np.float64)
+    r = np.asarray(fixed.residual(jnp.asarray(q, jnp.float32), fixed.data), np.float64)
+    np.testing.assert_allclose(r, (mask * (hard - target)).reshape(-1), atol=2e-6)
+    soft = np.asarray(problem.render(q), np.float64)
+    assert np.abs(soft - hard).max() > 0.05  # the soft model's bias is what was taken out
+    assert [t.shape for t in fixed.data.targets] == [t.shape for t in problem.data.targets]
+    assert fixed.data.targets[0].dtype == problem.data.targets[0].dtype
+    np.testing.assert_array_equal(np.asarray(problem.data.targets[0]), target)  # not changed
+    rmse, _ = hard_fit(problem, q, problem.noise_floor)
+    np.testing.assert_allclose(rmse, np.sqrt(np.sum(r * r) / r.size), rtol=1e-5)
+
+
+def test_the_hard_rmse_expected_at_the_optimum(fov_problem):
+    """At the truth, the hard residual is the target's rounding: the noise where the torus
+    is drawn, the background's fixed bin-edge residual (-8/4095) where it is not. A fov 1.5
+    degrees off moves the silhouette, whose pixels count only up to half a bin."""
+    scene, problem = fov_problem
+    noise = problem.noise_floor
+    truth = problem.spec.q_of_scene(scene)
+    rmse, expected = hard_fit(problem, truth, noise)
+    assert noise < expected < 3**0.5 * noise  # half a bin is sqrt(3) noise
+    assert 0.7 * expected < rmse < 1.3 * expected, (rmse, expected)
+    assert short_of_hard_optimum(rmse, expected) is None
+    off, expected_off = hard_fit(problem, truth + np.array([1.5, 0, 0, 0]), noise)
+    assert off > 5 * expected_off and expected_off < 3**0.5 * noise
+    why = short_of_hard_optimum(off, expected_off)
+    assert why.startswith("not converged: the hard rmse") and "the background leave" in why
+    assert hard_fit(problem, truth, None)[1] is None and short_of_hard_optimum(1.0, None) is None
 
 
 def test_a_schedule_needs_a_soft_fit_that_moves_the_camera():
@@ -63,8 +113,8 @@ def test_scaled_steps_reach_the_same_answer():
 @pytest.mark.slow
 def test_a_schedule_fits_the_field_of_view_and_reports_its_bias():
     """fov from 3 degrees off, against a hard 8-bit target: each stage starts where the last
-    ended, at half its sigma; the result's error bars cover the truth, or it says that model
-    bias dominates them."""
+    ended, at half its sigma, then bias-correction rounds; the result's error bars cover the
+    truth, or it says that model bias dominates them, or that the fit is not at an optimum."""
     scene = default_scene(48, 48)
     target = synthetic_target(scene, quantize=True)
     fov = float(scene.camera.fov)
@@ -83,12 +133,18 @@ def test_a_schedule_fits_the_field_of_view_and_reports_its_bias():
     bias = result.bias
     assert bias["model_bias"] == biases[-1] and bias["noise"] == problem.noise_floor
     assert len(bias["shift_in_stderr"]) == len(result.q)
-    # From 3 degrees off to within 1 (0.43 measured: at K = 4 half of this torus' pixels hold
-    # more candidates than K, and the loss ripples); the rmse stays far above the noise, and
-    # the result says so.
+    # From 3 degrees off to within 1 (0.42 measured: at K = 4 half of this torus' pixels hold
+    # more candidates than K, and the loss ripples); the hard rmse stays far above what the
+    # noise and the background leave, and the result says so.
     assert abs(result.params["camera"]["fov"] - fov) < 1.0
-    if result.rmse > 10 * problem.noise_floor:
-        assert not result.converged and "times the targets' quantisation noise" in result.message
+    rounds = result.corrections
+    assert rounds and bias["corrected"] and all(c["sigma"] == stages[-1]["sigma"] for c in rounds)
+    first, _ = hard_fit(problem, np.asarray(stages[-1]["q"]), problem.noise_floor)
+    assert result.rmse == min(c["hard_rmse"] for c in rounds) <= first  # the best iterate kept
+    np.testing.assert_allclose(result.rmse, hard_fit(problem, result.q, problem.noise_floor)[0])
+    if result.rmse > SHORT * rounds[-1]["expected_rmse"]:
+        assert not result.converged and "the background leave" in result.message
+        assert not np.any(result.q_meaningful) and "not at an optimum" in bias["message"]
     # Honest error bars: each component is within 3 standard errors of the truth, or the
     # result says that model bias dominates and does not call its standard error meaningful.
     truth = problem.spec.q_of_scene(scene)
@@ -96,13 +152,14 @@ def test_a_schedule_fits_the_field_of_view_and_reports_its_bias():
     meaningful = np.asarray(result.q_meaningful)
     assert np.all(covered | ~meaningful), (result.q - truth, result.q_stderr, meaningful)
     if not np.all(covered):
-        assert bias["dominated"] and "model bias dominates" in bias["message"], bias
+        assert bias["dominated"], bias
     if bias["dominated"] and result.converged:  # a converged message says what it converged to
         assert "model bias dominates its standard errors" in result.message, result.message
-    if bias["model_bias"] > bias["noise"]:
+    if bias["model_bias"] > bias["noise"] and not rounds:
         assert bias["dominated"] and not np.any(meaningful)
     # One history over the stages, numbered on, in time order.
     its = [e["iter"] for e in result.history]
-    assert its == list(range(len(its))) and len(its) == 1 + sum(s["iterations"] for s in stages)
+    assert its == list(range(len(its)))
+    assert len(its) == 1 + sum(s["iterations"] for s in stages + rounds)
     times = [e["time_s"] for e in result.history]
     assert all(b >= a for a, b in zip(times, times[1:]))
