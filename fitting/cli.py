@@ -56,11 +56,12 @@ def _parser():
     p.add_argument("--gamma", type=float, default=DEFAULT_GAMMA, help="soft mode: depth temperature")
     p.add_argument("--schedule", default="none",
                    help="soft fits that move the camera: sigmas from coarse to fine, each stage starting from the "
-                        "last, e.g. 0.5,0.25,0.125 (auto: 0.5 px halved down to 1/16, stopping where the soft "
-                        "model's bias is below the target's noise); the result reports each stage's model bias")
+                        "last, e.g. 0.5,0.25,0.125 (auto: 0.5 px down to 1/32 in steps of sqrt 2, stopping where the "
+                        "soft model's bias is below the target's noise), then bias-correction rounds (--correct); "
+                        "the result reports each stage's model bias")
     p.add_argument("--correct", type=int, default=None, metavar="N",
-                   help="with --schedule: at most N bias-correction rounds after the last stage, fitting the soft "
-                        "model to the target plus its bias against the hard render (0: none; default "
+                   help="with --schedule: at most N bias-correction rounds after the last stage (at twice its sigma), "
+                        "fitting the soft model to the target plus its bias against the hard render (0: none; default "
                         "fitting.schedule.CORRECT_ROUNDS)")
     p.add_argument("--K", type=int, default=DEFAULT_K,
                    help="soft mode: candidates kept per pixel (a camera fit needs 8 or more)")

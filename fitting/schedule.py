@@ -1,12 +1,13 @@
-"""Coarse to fine over the soft mode's blur: a pose fit that ends where it can be trusted.
+"""Coarse to fine over the soft mode's blur, then bias correction: a pose fit that ends where
+it can be trusted.
 
 A fit that moves the camera renders soft images, whose edges are blurred over sigma pixels
 and whose depth order is blended over gamma. A wide blur gives the loss a wider basin; a
 narrow one is a model closer to the hard target. ``solve_schedule`` fits at the first sigma,
 then at each next one (gamma scaled alike), each stage starting from the last; the
-automatic schedule halves sigma from SCHEDULE_START:
+automatic schedule steps sigma down by sqrt 2 from SCHEDULE_START:
 
-    stage k:  sigma_k = SCHEDULE_START / 2^k,  gamma_k = sigma_k * problem.gamma / problem.sigma
+    stage k:  sigma_k = SCHEDULE_START / 2^(k/2),  gamma_k = sigma_k * problem.gamma / problem.sigma
 
 It stops after the first stage whose model bias is below the targets' quantisation noise,
 or at ``SCHEDULE_FLOOR`` pixels. The model bias at q is what the soft model adds to the
@@ -14,12 +15,21 @@ hard image the course draws, over the pixels that count:
 
     bias(q) = rms_mask(render_soft(q; sigma, gamma) - render_hard(q))
 
-The result reports every stage, and compares the last two: where a component moved between
-them (at sigma and 2 sigma, on the automatic schedule) by more than 3 of its standard
-errors, the standard error is marked not meaningful (model bias dominates it, not the
-targets' noise). The same is said where the last stage's bias is above the noise. Only the
-last stage pays for the standard errors. Every stage runs the same compiled programs (sigma
-and gamma are traced inputs of ``Problem.data``).
+Where the last stage's bias is still above the noise, bias-correction rounds follow at its
+sigma (``corrected``, deferred correction): each fits the soft model to the target plus
+the bias at the round's start, so that a fixed point solves J_soft^T (hard(q) - target) = 0.
+The soft model then gives only the derivatives, and the answer is the hard model's: the
+result's rmse is the hard one, judged against what the noise and the background's own
+bin residual leave (``hard_fit``).
+
+The result reports every stage and round, and compares the last two: where a component
+moved between them by more than 3 of its standard errors, the standard error is marked not
+meaningful (model bias dominates it, not the targets' noise). The same is said where an
+uncorrected last stage's bias is above the noise, and no standard error is meaningful where
+the rmse is far above what noise and bias explain (not an optimum: ``short_of_optimum``,
+``short_of_hard_optimum``). Only the end pays for the standard errors. Every stage and
+round runs the same compiled programs (sigma, gamma and the targets are traced inputs of
+``Problem.data``).
 
 Why these choices (the teapot, 128 px, against its own hard 8-bit render, from a camera 0.4
 off, a lookat 0.2 off and a fov 2 degrees off; ``issues`` 11):
@@ -32,16 +42,15 @@ off, a lookat 0.2 off and a fov 2 degrees off; ``issues`` 11):
 - gamma goes down with sigma (0.02 sigma): a gamma of 0.002 sigma from the start ended in a
   local minimum 1.9 off.
 - What is left is the camera's distance against its fov (the image barely changes when
-  both move together): the soft model's bias moves the fit along that line, 0.33 off at
-  sigma 0.5 and 0.10 at 1/16. No schedule reached the model bias of the noise; the result
-  says so.
-- At 256 px against the course's own image, the automatic schedule at K = 8 ends with the
-  camera 0.033 off (0.10, 0.062, 0.044, 0.033 after each stage), Kd within 4e-4 and Ks
-  within 1.3e-3, its bias 2.9e-3 (2.6 times the noise), every standard error (0.0003 for
-  the camera) marked not meaningful. That is not the soft model's optimum: each stage ends
-  by LM's steps no longer lowering the loss, at an rmse of 5.8e-3, where the truth's is
-  3.0e-3 (at 1/32 px, the camera still 0.032 off). ``short_of_optimum`` says so: not
-  converged.
+  both move together): the soft model's bias moves the fit along that line. At 256 px
+  against the course's own image (K = 8), halving sigma from 0.5 to 1/16 px left the camera
+  0.033 off, each stage ending where LM's steps no longer lowered the loss (rmse 5.8e-3;
+  the truth's, at 1/32 px, 3.0e-3). Steps of sqrt 2 down to 1/16 px left it 0.014 off,
+  down to 1/32 px 0.0070 off (rmse 3.7e-3, 1.6 times what noise and bias explain: still
+  short). Bias correction from there, at 1/16 px, took it to 0.0049, 0.0031 and 0.0030
+  over its rounds, the hard rmse from 4.18e-3 to 2.60e-3 (the truth's: 1.79e-3).
+  Correction from the 1/8 px stage instead (0.042 off) stalled near 0.017: it is the last
+  step, not a replacement for the fine stages.
 
 Each stage steps in u scaled by the Jacobian's column norms at its start
 (``jacobian_scale``): a fov in degrees, a camera position in scene units and a log
@@ -72,8 +81,9 @@ BIAS_SIGMAS = 3.0  # a shift between the last two stages above this many standar
 # optimum. At the course's teapot (256 px, sigma 1/32 px) the truth's rmse is 1.12 times that
 # (the rest: the background's 8-bit bin), and a fit stalled 0.03 from it, 1.85 times.
 SHORT_FACTOR = 1.5
-CORRECT_ROUNDS = 4  # the most bias-correction rounds after the last stage (``corrected``)
+CORRECT_ROUNDS = 6  # the most bias-correction rounds after the last stage (``corrected``)
 CORRECT_STEPS = 25  # the most steps of a round
+CORRECT_BLUR = 2.0  # the rounds' sigma over the last stage's (their Jacobian's blur)
 CORRECT_GAIN = 0.02  # a round that lowers the hard rmse by less than this is a fixed point
 
 
@@ -228,6 +238,8 @@ def solve_schedule(problem, solver: str = "lm", schedule=None, *, max_steps=None
             break
     if correct and not below:
         t_round = time.perf_counter()
+        sigma = CORRECT_BLUR * staged.sigma
+        staged = problem.with_blur(sigma, sigma * ratio, q)
         hard_rmse, expected = hard_fit(staged, q, noise)
         for k in range(correct):
             say(f"bias correction {k + 1} of at most {correct}: at sigma {staged.sigma:g} px, "
@@ -328,12 +340,12 @@ def _judge(result, stages, rounds, previous, noise) -> None:
         message = "the standard errors are not dominated by model bias"
         message += f" ({'; '.join(notes)})" if notes else ""
         if rounds:
-            message += (f" (bias-corrected: the soft model's {bias:.2e} rms at sigma "
-                        f"{stages[-1]['sigma']:g} px is taken out of the residual)")
+            message += (f" (bias-corrected at sigma {rounds[-1]['sigma']:g} px: the soft "
+                        "model's bias is taken out of the residual)")
     result.bias = {
         "model_bias": bias, "noise": noise, "sigma": stages[-1]["sigma"],
         "gamma": stages[-1]["gamma"], "dominated": bool(dominated.any()), "message": message,
-        "corrected": bool(rounds),
+        "corrected": bool(rounds), "correction_sigma": rounds[-1]["sigma"] if rounds else None,
         "shift_from_previous_stage": None if shift is None else [float(x) for x in shift],
         "shift_in_stderr": None if in_se is None else [float(x) for x in in_se],
     }  # fmt: skip

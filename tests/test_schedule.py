@@ -11,6 +11,7 @@ import pytest
 
 from diffgz.presets import default_scene
 from fitting import FitError, build_problem, solve, synthetic_target
+from fitting.schedule import CORRECT_BLUR
 from fitting.schedule import SHORT_FACTOR as SHORT
 from fitting.schedule import (SCHEDULE_FLOOR, SCHEDULE_START, corrected, hard_fit, parse_schedule,
                               short_of_hard_optimum, short_of_optimum, sigmas, solve_schedule)  # fmt: skip
@@ -138,7 +139,7 @@ def test_a_schedule_fits_the_field_of_view_and_reports_its_bias():
     # noise and the background leave, and the result says so.
     assert abs(result.params["camera"]["fov"] - fov) < 1.0
     rounds = result.corrections
-    assert rounds and bias["corrected"] and all(c["sigma"] == stages[-1]["sigma"] for c in rounds)
+    assert rounds and bias["corrected"] and all(c["sigma"] == CORRECT_BLUR * stages[-1]["sigma"] for c in rounds)
     first, _ = hard_fit(problem, np.asarray(stages[-1]["q"]), problem.noise_floor)
     assert result.rmse == min(c["hard_rmse"] for c in rounds) <= first  # the best iterate kept
     np.testing.assert_allclose(result.rmse, hard_fit(problem, result.q, problem.noise_floor)[0])
