@@ -85,6 +85,10 @@ CORRECT_ROUNDS = 6  # the most bias-correction rounds after the last stage (``co
 CORRECT_STEPS = 25  # the most steps of a round
 CORRECT_BLUR = 2.0  # the rounds' sigma over the last stage's (their Jacobian's blur)
 CORRECT_GAIN = 0.02  # a round that lowers the hard rmse by less than this is a fixed point
+# A bias-corrected fit whose hard rmse is above this many times what the noise and the
+# background leave (``hard_fit``) is not at the optimum. That figure is sharp: at the
+# course's teapot the truth's hard rmse is 1.000 times it; a fit 0.003 off, 1.48 times.
+SHORT_HARD_FACTOR = 1.2
 
 
 def sigmas(start: float = SCHEDULE_START, floor: float = SCHEDULE_FLOOR) -> list[float]:
@@ -264,8 +268,8 @@ def solve_schedule(problem, solver: str = "lm", schedule=None, *, max_steps=None
         n_res = staged.n_residuals
         result = dataclasses.replace(result, q=q, loss=0.5 * hard_rmse**2 * n_res, rmse=hard_rmse)
         result.converged = bool(rounds[-1]["gain"] < CORRECT_GAIN)
-        result.message = ("converged: bias correction reached a fixed point (a round lowered the "
-                          f"hard rmse by {max(rounds[-1]['gain'], 0):.1%}, below "
+        result.message = ("converged: bias correction reached a fixed point (the last round "
+                          f"lowered the hard rmse by {max(rounds[-1]['gain'], 0):.1%}, under "
                           f"{CORRECT_GAIN:.0%})") if result.converged else (
             f"not converged: {len(rounds)} bias-correction rounds were still lowering the hard "
             f"rmse (the last by {rounds[-1]['gain']:.1%}); try more (--correct)")  # fmt: skip
@@ -354,7 +358,9 @@ def _judge(result, stages, rounds, previous, noise) -> None:
     if short and result.converged:
         result.converged, result.message = False, short
     if dominated.any() and result.converged:  # converged, to the soft model's optimum
-        result.message += ("; that is the soft model's optimum, and model bias dominates its "
+        result.message += ("; model bias dominates some standard errors: those values may be off "
+                           "by more than them" if rounds else
+                           "; that is the soft model's optimum, and model bias dominates its "
                            "standard errors: the values may be off by more than them")  # fmt: skip
     result.q_meaningful = np.asarray(result.q_meaningful, bool) & ~dominated
 
@@ -362,7 +368,7 @@ def _judge(result, stages, rounds, previous, noise) -> None:
 def short_of_hard_optimum(rmse: float, expected: float | None) -> str | None:
     """Why a bias-corrected fit whose hard rmse is far above what the noise and the
     background leave (``hard_fit``) has not converged (None where it is not, or unknown)."""
-    if expected is None or rmse <= SHORT_FACTOR * expected:
+    if expected is None or rmse <= SHORT_HARD_FACTOR * expected:
         return None
     return (f"not converged: the hard rmse {rmse:.3e} is {rmse / expected:.1f} times what the "
             f"targets' noise and the background leave ({expected:.2e}): a local minimum, or a "

@@ -12,7 +12,7 @@ import pytest
 from diffgz.presets import default_scene
 from fitting import FitError, build_problem, solve, synthetic_target
 from fitting.schedule import CORRECT_BLUR
-from fitting.schedule import SHORT_FACTOR as SHORT
+from fitting.schedule import SHORT_HARD_FACTOR as SHORT_HARD
 from fitting.schedule import (SCHEDULE_FLOOR, SCHEDULE_START, corrected, hard_fit, parse_schedule,
                               short_of_hard_optimum, short_of_optimum, sigmas, solve_schedule)  # fmt: skip
 
@@ -143,7 +143,7 @@ def test_a_schedule_fits_the_field_of_view_and_reports_its_bias():
     first, _ = hard_fit(problem, np.asarray(stages[-1]["q"]), problem.noise_floor)
     assert result.rmse == min(c["hard_rmse"] for c in rounds) <= first  # the best iterate kept
     np.testing.assert_allclose(result.rmse, hard_fit(problem, result.q, problem.noise_floor)[0])
-    if result.rmse > SHORT * rounds[-1]["expected_rmse"]:
+    if result.rmse > SHORT_HARD * rounds[-1]["expected_rmse"]:
         assert not result.converged and "the background leave" in result.message
         assert not np.any(result.q_meaningful) and "not at an optimum" in bias["message"]
     # Honest error bars: each component is within 3 standard errors of the truth, or the
@@ -155,7 +155,7 @@ def test_a_schedule_fits_the_field_of_view_and_reports_its_bias():
     if not np.all(covered):
         assert bias["dominated"], bias
     if bias["dominated"] and result.converged:  # a converged message says what it converged to
-        assert "model bias dominates its standard errors" in result.message, result.message
+        assert "model bias dominates" in result.message, result.message
     if bias["model_bias"] > bias["noise"] and not rounds:
         assert bias["dominated"] and not np.any(meaningful)
     # One history over the stages, numbered on, in time order.
