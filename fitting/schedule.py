@@ -47,10 +47,15 @@ off, a lookat 0.2 off and a fov 2 degrees off; ``issues`` 11):
   0.033 off, each stage ending where LM's steps no longer lowered the loss (rmse 5.8e-3;
   the truth's, at 1/32 px, 3.0e-3). Steps of sqrt 2 down to 1/16 px left it 0.014 off,
   down to 1/32 px 0.0070 off (rmse 3.7e-3, 1.6 times what noise and bias explain: still
-  short). Bias correction from there, at 1/16 px, took it to 0.0049, 0.0031 and 0.0030
-  over its rounds, the hard rmse from 4.18e-3 to 2.60e-3 (the truth's: 1.79e-3).
-  Correction from the 1/8 px stage instead (0.042 off) stalled near 0.017: it is the last
-  step, not a replacement for the fine stages.
+  short). Bias correction from there at the same 1/32 px moved nothing (a round lowered the
+  hard rmse by 0.2%): its Jacobian sees too few pixels. At 1/16 px (CORRECT_BLUR = 2) the
+  rounds lowered it from 4.18e-3 to 3.59e-3, 2.87e-3, 2.71e-3 and 2.61e-3 (the truth's:
+  1.79e-3), and a fifth raised it to 2.70e-3; the camera ended 0.0031 off, the fov 0.0072
+  degrees, Kd within 2e-5, Ks within 2e-4 and spec 31.996 (``--schedule auto``, end to end).
+  At 1.46 times the hard rmse that noise and background leave, that is not yet the optimum
+  (SHORT_HARD_FACTOR): not converged. A continuation that stopped at 1.48 times it had the
+  fov 9 of its standard errors off. Correction from the 1/8 px stage instead
+  (0.042 off) stalled near 0.017: it is the last step, not a replacement for fine stages.
 
 Each stage steps in u scaled by the Jacobian's column norms at its start
 (``jacobian_scale``): a fov in degrees, a camera position in scene units and a log
@@ -371,8 +376,9 @@ def short_of_hard_optimum(rmse: float, expected: float | None) -> str | None:
     if expected is None or rmse <= SHORT_HARD_FACTOR * expected:
         return None
     return (f"not converged: the hard rmse {rmse:.3e} is {rmse / expected:.1f} times what the "
-            f"targets' noise and the background leave ({expected:.2e}): a local minimum, or a "
-            "scene that cannot match the target; try a start nearer the answer")  # fmt: skip
+            f"targets' noise and the background leave ({expected:.2e}): the rounds stopped "
+            "short of the hard model's optimum (a local minimum, rounds that no longer lower "
+            "it, or a scene that cannot match the target); try a start nearer the answer")  # fmt: skip
 
 
 def _say(progress):
