@@ -15,8 +15,8 @@ hard image the course draws, over the pixels that count:
 
     bias(q) = rms_mask(render_soft(q; sigma, gamma) - render_hard(q))
 
-Where the last stage's bias is still above the noise, bias-correction rounds follow at its
-sigma (``corrected``, deferred correction): each fits the soft model to the target plus
+Where the last stage's bias is still above the noise, bias-correction rounds follow at
+CORRECT_BLUR times its sigma (``corrected``, deferred correction): each fits the soft model to the target plus
 the bias at the round's start, so that a fixed point solves J_soft^T (hard(q) - target) = 0.
 The soft model then gives only the derivatives, and the answer is the hard model's: the
 result's rmse is the hard one, judged against what the noise and the background's own
@@ -124,12 +124,12 @@ def parse_schedule(text: str) -> list[float] | None:
     return values
 
 
-def _renders(problem, q):
+def _renders(problem, q) -> list:
     """Per view: its soft and hard float images at q (float64), its target and its mask."""
-    for view, (target, mask) in enumerate(zip(problem.data.targets, problem.data.masks)):
-        yield (np.asarray(problem.render(q, view), np.float64),
-               np.asarray(problem.render(q, view, mode="hard"), np.float64),
-               np.asarray(target, np.float64), np.asarray(mask, np.float64))  # fmt: skip
+    return [(np.asarray(problem.render(q, view), np.float64),
+             np.asarray(problem.render(q, view, mode="hard"), np.float64),
+             np.asarray(target, np.float64), np.asarray(mask, np.float64))
+            for view, (target, mask) in enumerate(zip(problem.data.targets, problem.data.masks))]  # fmt: skip
 
 
 def model_bias(problem, q) -> float:
@@ -141,7 +141,7 @@ def model_bias(problem, q) -> float:
     return math.sqrt(total / max(count, 1.0))
 
 
-def corrected(problem, q):
+def corrected(problem, q, renders=None):
     """The problem whose targets carry the soft model's bias at q (deferred correction):
 
         target' = target + mask (soft(q) - hard(q))
@@ -149,14 +149,16 @@ def corrected(problem, q):
     Its residual at q is the hard residual, hard(q) - target, and at a fixed point q* of
     fitting the soft model to target' (then q moves no more) the soft Jacobian's normal
     equations hold for that hard residual: J_soft^T (hard(q*) - target) = 0. The soft model
-    gives the derivatives; its bias no longer moves the answer. Same shapes, same programs."""
+    gives the derivatives; its bias no longer moves the answer. Same shapes, same programs.
+    renders: ``_renders(problem, q)`` where the caller has them already."""
+    renders = _renders(problem, q) if renders is None else renders
     targets = tuple(problem.data.targets[v] + (m * (soft - hard)).astype(t.dtype)
-                    for v, (soft, hard, t, m) in enumerate(_renders(problem, q)))  # fmt: skip
+                    for v, (soft, hard, t, m) in enumerate(renders))  # fmt: skip
     data = dataclasses.replace(problem.data, targets=targets)
     return dataclasses.replace(problem, data=data, q0=np.asarray(q, float))
 
 
-def hard_fit(problem, q, noise: float | None) -> tuple[float, float | None]:
+def hard_fit(problem, q, noise: float | None, renders=None) -> tuple[float, float | None]:
     """(rms over the pixels that count of hard(q) - target, and what it is expected to be at
     the hard model's optimum), float64; the second is None where the noise is unknown.
 
@@ -164,10 +166,11 @@ def hard_fit(problem, q, noise: float | None) -> tuple[float, float | None]:
     none (its colour is the background's), the background's own residual, which no value
     changes (the course's background sits on a bin edge: -8/4095 read at the bin centre),
     up to half a quantisation bin (a bin is sqrt(12) noise wide): a larger one is a
-    silhouette out of place, not the target's rounding."""
+    silhouette out of place, not the target's rounding. renders: as for ``corrected``."""
+    renders = _renders(problem, q) if renders is None else renders
     total = expected = count = 0.0
     half_bin = None if noise is None else noise * 12**0.5 / 2
-    for view, (_, hard, target, m) in enumerate(_renders(problem, q)):
+    for view, (_, hard, target, m) in enumerate(renders):
         background = np.asarray(background_color(problem.data.scenes[view].background), float)
         empty = np.all(np.abs(hard - background) < 1e-6, axis=-1, keepdims=True)
         squared = m * (hard - target) ** 2
@@ -197,8 +200,8 @@ def solve_schedule(problem, solver: str = "lm", schedule=None, *, max_steps=None
                    progress=None, stage_steps: int = STAGE_STEPS, truth=None,
                    correct: int = CORRECT_ROUNDS) -> FitResult:
     """``solve`` over a decreasing schedule of sigmas (default ``sigmas()``), each stage from
-    the last one's q, then up to ``correct`` rounds of bias correction at the last sigma
-    (``corrected``; none where the last stage's model bias is below the noise); returns the
+    the last one's q, then up to ``correct`` rounds of bias correction at CORRECT_BLUR times
+    the last sigma (``corrected``; none where the last stage's model bias is below the noise); returns the
     result with ``result.stages`` (one dict per stage), ``result.corrections`` (one per
     round) and ``result.bias`` (the model bias against the noise, and the shift from the
     stage or round before the last, in standard errors)."""
@@ -249,12 +252,14 @@ def solve_schedule(problem, solver: str = "lm", schedule=None, *, max_steps=None
         t_round = time.perf_counter()
         sigma = CORRECT_BLUR * staged.sigma
         staged = problem.with_blur(sigma, sigma * ratio, q)
-        hard_rmse, expected = hard_fit(staged, q, noise)
+        at_q = _renders(staged, q)  # one render a round: for its targets and its hard rmse
+        hard_rmse, expected = hard_fit(staged, q, noise, at_q)
         for k in range(correct):
             say(f"bias correction {k + 1} of at most {correct}: at sigma {staged.sigma:g} px, "
                 f"hard rmse {hard_rmse:.3e}" + (f" (expected {expected:.3e})" if expected else ""))
-            r = run(corrected(staged, q), q, CORRECT_STEPS, f"correction {k + 1}")
-            rmse_k, expected = hard_fit(staged, r.q, noise)
+            r = run(corrected(staged, q, at_q), q, CORRECT_STEPS, f"correction {k + 1}")
+            at_r = _renders(staged, r.q)
+            rmse_k, expected = hard_fit(staged, r.q, noise, at_r)
             gain = 1 - rmse_k / hard_rmse
             spent = time.perf_counter() - t_round
             rounds.append({
@@ -266,10 +271,10 @@ def solve_schedule(problem, solver: str = "lm", schedule=None, *, max_steps=None
             say(f"  correction {k + 1}: {r.iterations} iterations, hard rmse {rmse_k:.3e}")
             t_round = time.perf_counter()
             if gain > 0:  # keep the best iterate of the hard residual
-                previous, q, hard_rmse = q, np.asarray(r.q, float), rmse_k
+                previous, q, hard_rmse, at_q = q, np.asarray(r.q, float), rmse_k, at_r
             if gain < CORRECT_GAIN:
                 break
-        staged = corrected(staged, q)  # its residual at q: the hard one
+        staged = corrected(staged, q, at_q)  # its residual at q: the hard one
         n_res = staged.n_residuals
         result = dataclasses.replace(result, q=q, loss=0.5 * hard_rmse**2 * n_res, rmse=hard_rmse)
         result.converged = bool(rounds[-1]["gain"] < CORRECT_GAIN)
