@@ -214,7 +214,7 @@ def solve(
     *state, loss0 = kept("fit-init", init_arrays, u0, data)(u0, data)
     step_c = kept("fit-step", step_arrays, u0, state, data)
     n_state = len(state)
-    report = _progress(progress, max_steps)
+    report, finish = _progress(progress, max_steps)
     n_res = problem.n_residuals
     u = u0
     loss0 = float(loss0)
@@ -252,6 +252,7 @@ def solve(
         it = len(history) - 1
         message = f"interrupted after iteration {it}; returning the last iterate"
     t_end = time.perf_counter()
+    finish(history[-1])
     wall_s = t_end - t_start
     # (No step taken: q of u0, in which an init on a bound has moved just inside it.)
     if q_at_u is None:
@@ -394,10 +395,15 @@ PROGRESS_EVERY_S = 0.5  # past the first 10 iterations, a progress line at most 
 
 
 def _progress(progress, max_steps: int):
+    """``(report, finish)``: ``report(entry)`` for each iteration, and ``finish(entry)`` at
+    the end, which shows the last iteration where the printed log passed over it."""
+    def quiet(entry):
+        return None
+
     if progress is None or progress is False:
-        return lambda entry: None
+        return quiet, quiet
     if callable(progress):
-        return progress
+        return progress, quiet
     import sys
 
     last = {"time": 0.0, "iter": 0}
@@ -417,7 +423,12 @@ def _progress(progress, max_steps: int):
         print(f"  iter {it:>4}  loss {entry['loss']:.6e}  rmse {entry['rmse']:.3e}"
               f"  {t:7.3f} s{extra}{left}", file=sys.stderr)  # fmt: skip
 
-    return show
+    def finish(entry):
+        if entry["iter"] > last["iter"]:
+            last["time"] = -float("inf")  # shown whatever the pace
+            show(entry)
+
+    return show, finish
 
 
 def _fill_params(result: FitResult, q, se, meaningful):

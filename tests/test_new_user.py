@@ -303,6 +303,24 @@ def test_history_entries_are_named_and_times_add_up(small_fit):
     assert record["analysis_s"] > 0
 
 
+def test_the_iteration_log_says_what_it_leaves_out_and_shows_the_last(capsys):
+    """Past the first 10 iterations a line at most every PROGRESS_EVERY_S; the iterations in
+    between are counted, and the last one is always shown."""
+    from fitting.solvers import _progress
+
+    report, finish = _progress(True, max_steps=100)
+    entries = [{"iter": i, "time_s": 0.01 * i, "loss": 1.0 / (i + 1), "rmse": 0.1} for i in range(16)]
+    for e in entries:
+        report(e)
+    finish(entries[-1])
+    finish(entries[-1])  # once shown, not again
+    lines = capsys.readouterr().err.splitlines()
+    shown = [int(line.split()[1]) for line in lines if line.lstrip().startswith("iter")]
+    assert shown == list(range(11)) + [15]
+    assert sum("(4 iterations not shown" in line for line in lines) == 1
+    assert [line for line in lines if "more steps" in line][-1].split()[1] == "15"
+
+
 @pytest.mark.slow
 def test_solve_times_add_up_to_the_call():
     from fitting import build_problem, solve, synthetic_target
