@@ -1,0 +1,107 @@
+"""The render and re-shade costs of an earlier commit and of this tree, side by side in one run.
+
+    python -m bench.before_after REV               # 256x256, 3 rounds of each side
+    python -m bench.before_after REV --size 512 --rounds 5
+
+REV is checked out in a temporary git worktree. Each round runs one process for REV and one
+for this tree, alternately, so that the machine's drift over the run falls on both sides
+alike; each process times every row (first call, then the median of warm calls interleaved
+one of each per round) and the table gives, per row, the median over the rounds. Only the
+public API is used (``render``, ``rasterize``, ``compact``, ``shade``), so that any commit
+since the raster package can be compared. The persistent compilation cache is off: the
+first-call column is a compile. The scene is the course's teapot (pot4.cam.p, Phong) from
+../shared, or the built-in torus where it is absent. Prints the table; exit 1 where the
+worktree cannot be made.
+"""
+
+from __future__ import annotations
+
+import argparse
+import functools
+import json
+import os
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+WORKER = Path(__file__).with_name("_before_after_worker.py")  # run from this tree for both sides
+SIGMA, GAMMA, K = 0.5, 0.01, 4
+
+
+def _scene_file() -> str:
+    from diffgz.data import shared_dir
+
+    shared = shared_dir()
+    return str(shared / "scenes" / "pot4.cam.p.json") if shared is not None else ""
+
+
+def _run(tree: Path, args, scene_file: str) -> dict:
+    env = {**os.environ, "PYTHONPATH": str(tree), "DIFFGZ_CACHE": "0"}
+    numbers = (args.size, args.repeats, SIGMA, GAMMA, K)
+    argv = [sys.executable, str(WORKER), *map(str, numbers), scene_file]
+    run = subprocess.run(argv, capture_output=True, text=True, env=env, cwd=tree)
+    if run.returncode != 0:
+        raise SystemExit(f"before_after: the run in {tree} failed:\n{run.stderr[-3000:]}")
+    out = json.loads(run.stdout.strip().splitlines()[-1])
+    if not Path(out["diffgz"]).resolve().is_relative_to(tree.resolve()):
+        raise SystemExit(f"before_after: {tree} imported diffgz from {out['diffgz']}")
+    return out
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("rev", help="the earlier commit (any git revision)")
+    parser.add_argument("--size", type=int, default=256, help="image width and height (256)")
+    parser.add_argument("--rounds", type=int, default=3, help="processes of each side (3)")
+    parser.add_argument("--repeats", type=int, default=20, help="warm calls a row a process (20)")
+    args = parser.parse_args(argv)
+    git = functools.partial(subprocess.run, cwd=ROOT, capture_output=True, text=True)
+    head = git(["git", "rev-parse", "--short", "HEAD"]).stdout.strip()
+    scene_file = _scene_file()
+    with tempfile.TemporaryDirectory() as tmp:
+        before = Path(tmp) / "before"
+        made = git(["git", "worktree", "add", "--detach", str(before), args.rev])
+        if made.returncode != 0:
+            print(f"before_after: cannot check out {args.rev}: {made.stderr.strip()}",
+                  file=sys.stderr)  # fmt: skip
+            return 1
+        try:
+            runs = {"before": [], "after": []}
+            for r in range(args.rounds):
+                for side, tree in (("before", before), ("after", ROOT)):
+                    print(f"round {r + 1} of {args.rounds}: {side}", file=sys.stderr, flush=True)
+                    runs[side].append(_run(tree, args, scene_file)["rows"])
+        finally:
+            git(["git", "worktree", "remove", "--force", str(before)])
+    _table(args, head, scene_file, runs)
+    return 0
+
+
+def _table(args, head, scene_file, runs):
+    """Per row: the median over the rounds of each side's warm ms, with the rounds' range, the
+    ratio of the medians, and each side's median first call (a compile)."""
+    from bench._common import machine
+
+    name = Path(scene_file).stem if scene_file else "torus"
+    print(f"before: {args.rev}, after: {head} (this tree, uncommitted changes included); {name} at "
+          f"{args.size}x{args.size}, float32, soft sigma {SIGMA} px, gamma {GAMMA}, K {K}; "
+          f"{machine()}; medians over {args.rounds} alternating processes a side, each the "
+          f"median of {args.repeats} warm calls")  # fmt: skip
+    header = (f"{'':<41} {'before ms':>9} {'(range)':>13} {'after ms':>9} {'(range)':>13} "
+              f"{'after/before':>12} {'compile s':>11}")  # fmt: skip
+    print(header + "\n" + "-" * len(header))
+    for i, label in enumerate(row[0] for row in runs["after"][0]):
+        warm = {side: np.array([run[i][2] for run in runs[side]]) * 1e3 for side in runs}
+        first = {side: np.median([run[i][1] for run in runs[side]]) for side in runs}
+        b, a = (np.median(warm[side]) for side in ("before", "after"))
+        spread = {side: f"({warm[side].min():.2f}-{warm[side].max():.2f})" for side in runs}
+        print(f"{label:<41} {b:>9.2f} {spread['before']:>13} {a:>9.2f} {spread['after']:>13} "
+              f"{a / b:>12.2f} {first['before']:>5.1f},{first['after']:>5.1f}")  # fmt: skip
+
+
+if __name__ == "__main__":
+    sys.exit(main())
