@@ -12,6 +12,10 @@ since the raster package can be compared. The persistent compilation cache is of
 first-call column is a compile. The scene is the course's teapot (pot4.cam.p, Phong) from
 ../shared, or the built-in torus where it is absent. Prints the table; exit 1 where the
 worktree cannot be made.
+
+On the 2-core machine the same code varies by up to 1.8 times from one process to the next
+(an A/A run, HEAD against itself, 2026-12-18: hard render() 0.90 to 1.81 ms at 32x32): read
+the ranges, and take a ratio within them as no change.
 """
 
 from __future__ import annotations

@@ -23,8 +23,8 @@ import numpy as np
 
 import diffgz
 from bench._common import machine, parse_repeats, timed, timed_side_by_side
+from bench._cost_rows import cost_rows, shading_leaves, with_shading
 from diffgz.data import teapot_or_torus
-from diffgz.scene import material
 
 SIGMA, GAMMA, K = 0.5, 0.01, 4
 
@@ -39,54 +39,9 @@ def peak_mb(fn, *args):
     return total / 2**20
 
 
-def shading_leaves(s):
-    return (s.material, s.lights.color, s.ambient)
-
-
-def with_shading(s, p):
-    return eqx.tree_at(lambda q: (q.material, q.lights.color, q.ambient), s, p)
-
-
 def cost_table(size, repeats):
     scene, name = teapot_or_torus(size, "normals")
-    no_spec = eqx.tree_at(lambda s: s.material, scene, material(scene.material.ka, scene.material.kd, [0, 0, 0], 32.0))
-    soft = dict(sigma=SIGMA, gamma=GAMMA, K=K)
-
-    def hard_render(s):
-        return diffgz.render(s)
-
-    def soft_render(s):
-        return diffgz.render(s, "soft", **soft)
-
-    def soft_grad_shading(s):
-        return eqx.filter_grad(lambda p: jnp.sum(soft_render(with_shading(s, p)) ** 2))(shading_leaves(s))
-
-    def soft_grad_vertices(s):
-        loss = lambda v: jnp.sum(soft_render(eqx.tree_at(lambda q: q.mesh.positions, s, v)) ** 2)  # noqa: E731
-        return jax.grad(loss)(s.mesh.positions)
-
-    def reshade(f, s):
-        return diffgz.shade(f, s)
-
-    def reshade_grad(f, s):
-        return eqx.filter_grad(lambda p: jnp.sum(diffgz.shade(f, with_shading(s, p)) ** 2))(shading_leaves(s))
-
-    hard_frags = diffgz.compact(diffgz.rasterize(scene))
-    soft_frags = diffgz.compact(diffgz.rasterize(scene, "soft", **soft))
-    rows = [
-        ("hard render()", hard_render, (scene,)),
-        ("hard render(), no Ks", hard_render, (no_spec,)),
-        ("soft render()", soft_render, (scene,)),
-        ("soft render(), no Ks", soft_render, (no_spec,)),
-        ("soft render + grad(material, lights)", soft_grad_shading, (scene,)),
-        ("soft render + grad(vertices)", soft_grad_vertices, (scene,)),
-        ("re-shade fixed hard raster", reshade, (hard_frags, scene)),
-        ("re-shade fixed hard raster + grad", reshade_grad, (hard_frags, scene)),
-        ("re-shade fixed soft raster", reshade, (soft_frags, scene)),
-        ("re-shade fixed soft raster + grad", reshade_grad, (soft_frags, scene)),
-        ("re-shade fixed soft raster, no Ks", reshade, (soft_frags, no_spec)),
-        ("re-shade fixed soft raster + grad, no Ks", reshade_grad, (soft_frags, no_spec)),
-    ]
+    rows = cost_rows(scene, dict(sigma=SIGMA, gamma=GAMMA, K=K))
     calls = [(eqx.filter_jit(fn), args) for _, fn, args in rows]
     results = []
     for (label, fn, args), (compile_s, warm_s) in zip(rows, timed_side_by_side(calls, repeats)):

@@ -1,0 +1,68 @@
+"""The rows of the soft-mode cost table (``bench.render_soft``, ``bench.before_after``): each a
+label, a function and its arguments. Only diffgz's public API, so that the rows also run
+against an earlier checkout's diffgz (``bench/_before_after_worker.py``)."""
+
+from __future__ import annotations
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+
+import diffgz
+from diffgz.scene import material
+
+
+def shading_leaves(s):
+    return (s.material, s.lights.color, s.ambient)
+
+
+def with_shading(s, p):
+    return eqx.tree_at(shading_leaves, s, p)
+
+
+def cost_rows(scene, soft: dict) -> list:
+    """[(label, fn, args)]: hard and soft render(), with and without Ks, the soft render's
+    gradients, and re-shading fixed hard and soft rasters listed by ``diffgz.compact``.
+    soft: rasterize's sigma, gamma and K."""
+    m = scene.material
+    # material() leaves an all-zero Ks out (ks = None): the scene pays nothing for it.
+    no_spec = eqx.tree_at(lambda s: s.material, scene, material(m.ka, m.kd, [0, 0, 0], m.spec))
+
+    def hard_render(s):
+        return diffgz.render(s)
+
+    def soft_render(s):
+        return diffgz.render(s, "soft", **soft)
+
+    def soft_grad_shading(s):
+        loss = lambda p: jnp.sum(soft_render(with_shading(s, p)) ** 2)  # noqa: E731
+        return eqx.filter_grad(loss)(shading_leaves(s))
+
+    def soft_grad_vertices(s):
+        moved = lambda v: eqx.tree_at(lambda q: q.mesh.positions, s, v)  # noqa: E731
+        loss = lambda v: jnp.sum(soft_render(moved(v)) ** 2)  # noqa: E731
+        return jax.grad(loss)(s.mesh.positions)
+
+    def reshade(f, s):
+        return diffgz.shade(f, s)
+
+    def reshade_grad(f, s):
+        loss = lambda p: jnp.sum(diffgz.shade(f, with_shading(s, p)) ** 2)  # noqa: E731
+        return eqx.filter_grad(loss)(shading_leaves(s))
+
+    hard_frags = diffgz.compact(diffgz.rasterize(scene))
+    soft_frags = diffgz.compact(diffgz.rasterize(scene, "soft", **soft))
+    return [
+        ("hard render()", hard_render, (scene,)),
+        ("hard render(), no Ks", hard_render, (no_spec,)),
+        ("soft render()", soft_render, (scene,)),
+        ("soft render(), no Ks", soft_render, (no_spec,)),
+        ("soft render + grad(material, lights)", soft_grad_shading, (scene,)),
+        ("soft render + grad(vertices)", soft_grad_vertices, (scene,)),
+        ("re-shade fixed hard raster", reshade, (hard_frags, scene)),
+        ("re-shade fixed hard raster + grad", reshade_grad, (hard_frags, scene)),
+        ("re-shade fixed soft raster", reshade, (soft_frags, scene)),
+        ("re-shade fixed soft raster + grad", reshade_grad, (soft_frags, scene)),
+        ("re-shade fixed soft raster, no Ks", reshade, (soft_frags, no_spec)),
+        ("re-shade fixed soft raster + grad, no Ks", reshade_grad, (soft_frags, no_spec)),
+    ]
