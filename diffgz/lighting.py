@@ -66,7 +66,7 @@ def lighting(
         L = light_dir[l]
         NL = Nx * L[0] + Ny * L[1] + Nz * L[2]
         if sign_width is None:
-            contributes = ((NL > 0) & (NE > 0)) | ((NL < 0) & (NE < 0))
+            contributes = _same_sign(NL, NE)
             weigh = lambda term: jnp.where(contributes, term, 0)  # noqa: E731
         else:
             gate = sign_gate(NL, NE, width)
@@ -100,12 +100,24 @@ def _ramp(x):
     return t * t * (3 - 2 * t)
 
 
+def _same_sign(NL, NE):
+    """The sign rule: N.L and N.E both > 0 or both < 0 (either exactly 0: neither)."""
+    return ((NL > 0) & (NE > 0)) | ((NL < 0) & (NE < 0))
+
+
 def sign_gate(NL, NE, width):
     """How much a light counts under the smoothed sign rule: ramp(N.L / w) ramp(N.E / w) +
     ramp(-N.L / w) ramp(-N.E / w), ``_ramp`` the smoothstep on [0, 1]. 1 where N.L and N.E
     have one sign and both magnitudes are at least w, 0 where their signs differ or either
-    is 0: the rule, continuous (and C1) in between."""
-    return _ramp(NL / width) * _ramp(NE / width) + _ramp(-NL / width) * _ramp(-NE / width)
+    is 0: the rule, continuous (and C1) in between.
+
+    Computed as ramp(|N.L| / w) ramp(|N.E| / w) where the signs agree, else 0: where they
+    agree one of the two products is that and the other exactly 0, and where they differ
+    both hold a ramp of a negative number (exactly 0, with a zero derivative), so values and
+    gradients are the same, bit for bit, with half the ramps (and the one of N.E shared by
+    the lights), which XLA would otherwise keep as separate arrays."""
+    both = _ramp(jnp.abs(NL) / width) * _ramp(jnp.abs(NE) / width)
+    return jnp.where(_same_sign(NL, NE), both, 0)
 
 
 def shade_vertices(normals_image, material, lights, ambient, sign_width=None):
