@@ -16,8 +16,9 @@ hard image the course draws, over the pixels that count:
     bias(q) = rms_mask(render_soft(q; sigma, gamma) - render_hard(q))
 
 Where the last stage's bias is still above the noise, bias-correction rounds follow at
-CORRECT_BLUR times its sigma (``corrected``, deferred correction): each fits the soft model to the target plus
-the bias at the round's start, so that a fixed point solves J_soft^T (hard(q) - target) = 0.
+CORRECT_BLUR times its sigma (``corrected``, deferred correction): each fits the soft model
+to the target plus the bias at the round's start, so that a fixed point solves
+J_soft^T (hard(q) - target) = 0.
 The soft model then gives only the derivatives, and the answer is the hard model's: the
 result's rmse is the hard one, judged against what the noise and the background's own
 bin residual leave (``hard_fit``).
@@ -126,10 +127,11 @@ def parse_schedule(text: str) -> list[float] | None:
 
 def _renders(problem, q) -> list:
     """Per view: its soft and hard float images at q (float64), its target and its mask."""
+    views = enumerate(zip(problem.data.targets, problem.data.masks))
     return [(np.asarray(problem.render(q, view), np.float64),
              np.asarray(problem.render(q, view, mode="hard"), np.float64),
              np.asarray(target, np.float64), np.asarray(mask, np.float64))
-            for view, (target, mask) in enumerate(zip(problem.data.targets, problem.data.masks))]  # fmt: skip
+            for view, (target, mask) in views]  # fmt: skip
 
 
 def model_bias(problem, q) -> float:
@@ -201,8 +203,8 @@ def solve_schedule(problem, solver: str = "lm", schedule=None, *, max_steps=None
                    correct: int = CORRECT_ROUNDS) -> FitResult:
     """``solve`` over a decreasing schedule of sigmas (default ``sigmas()``), each stage from
     the last one's q, then up to ``correct`` rounds of bias correction at CORRECT_BLUR times
-    the last sigma (``corrected``; none where the last stage's model bias is below the noise); returns the
-    result with ``result.stages`` (one dict per stage), ``result.corrections`` (one per
+    the last sigma (``corrected``; none where the last stage's model bias is below the
+    noise); returns the result with ``result.stages`` (one dict per stage), ``result.corrections`` (one per
     round) and ``result.bias`` (the model bias against the noise, and the shift from the
     stage or round before the last, in standard errors)."""
     schedule = sigmas() if schedule is None else list(schedule)
@@ -383,7 +385,8 @@ def short_of_hard_optimum(rmse: float, expected: float | None) -> str | None:
     return (f"not converged: the hard rmse {rmse:.3e} is {rmse / expected:.1f} times what the "
             f"targets' noise and the background leave ({expected:.2e}): the rounds stopped "
             "short of the hard model's optimum (a local minimum, rounds that no longer lower "
-            "it, or a scene that cannot match the target); try a start nearer the answer")  # fmt: skip
+            "it, or a scene that cannot match the target); "
+            "try a start nearer the answer")  # fmt: skip
 
 
 def _say(progress):

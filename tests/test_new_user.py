@@ -309,7 +309,8 @@ def test_the_iteration_log_says_what_it_leaves_out_and_shows_the_last(capsys):
     from fitting.solvers import _progress
 
     report, finish = _progress(True, max_steps=100)
-    entries = [{"iter": i, "time_s": 0.01 * i, "loss": 1.0 / (i + 1), "rmse": 0.1} for i in range(16)]
+    entries = [{"iter": i, "time_s": 0.01 * i, "loss": 1.0 / (i + 1), "rmse": 0.1}
+               for i in range(16)]  # fmt: skip
     for e in entries:
         report(e)
     finish(entries[-1])
