@@ -11,8 +11,14 @@ import numpy as np
 
 
 def machine() -> str:
+    """The machine, JAX and whether diffgz keeps freed memory (``diffgz.memory``)."""
+    import diffgz.pipeline  # noqa: F401  (its import applies the allocator setting)
+    from diffgz.memory import freed_memory_kept
+
     dev = jax.devices()[0]
-    return f"{platform.machine()} {os.cpu_count()} cores, JAX {jax.__version__} on {dev.platform}"
+    malloc = "freed memory kept" if freed_memory_kept() else "the system's malloc settings"
+    jax_on = f"JAX {jax.__version__} on {dev.platform}"
+    return f"{platform.machine()} {os.cpu_count()} cores, {jax_on}, {malloc}"
 
 
 def timed(fn, *args, repeats=20):

@@ -32,7 +32,10 @@ from .scene import Scene
 from .safe import materialized
 from .lighting import renormalize, shade_vertices
 from .transform import compose_stacks, normals_to_image, to_screen
+from .memory import keep_freed_memory
 
+# Each call's scratch memory from the heap, not mapped afresh (diffgz.memory).
+keep_freed_memory()
 
 
 def stacks(scene: Scene):
