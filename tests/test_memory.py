@@ -42,7 +42,8 @@ FAULTS = textwrap.dedent("""
 
 
 def _run(code, *args, env=None):
-    env = {**os.environ, **(env or {})}
+    # DIFFGZ_MALLOC from the caller's environment would decide the setting: left out here.
+    env = {**{k: v for k, v in os.environ.items() if k != "DIFFGZ_MALLOC"}, **(env or {})}
     command = [sys.executable, "-c", code, *args]
     out = subprocess.run(command, capture_output=True, text=True, env=env, timeout=120)
     assert out.returncode == 0, out.stderr
@@ -68,6 +69,7 @@ def test_importing_the_pipeline_keeps_freed_memory_unless_told_not_to():
 def test_elsewhere_than_glibc_nothing_changes(monkeypatch):
     from diffgz import memory
 
+    monkeypatch.delenv("DIFFGZ_MALLOC", raising=False)
     monkeypatch.setattr(memory.platform, "libc_ver", lambda: ("", ""))
     monkeypatch.setattr(memory, "_state", {"kept": False})
     assert memory.keep_freed_memory() is False
