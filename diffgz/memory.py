@@ -23,7 +23,10 @@ import ctypes
 import os
 import platform
 
-KEEP = 1 << 30  # bytes: blocks up to 1 GiB from the heap, and up to 1 GiB of it kept when freed
+# Bytes: blocks below this come from the heap, and up to this much freed memory is kept.
+# Larger blocks stay mmapped, as glibc does by default: with 1 GiB, the 1M-triangle torus at
+# 2048 x 2048 (bench.render_scale) rendered slower in two of three runs, not faster.
+KEEP = 256 << 20
 _M_TRIM_THRESHOLD, _M_MMAP_THRESHOLD = -1, -3  # glibc's mallopt parameters (malloc.h)
 
 _state = {"kept": False}
