@@ -204,9 +204,9 @@ def solve_schedule(problem, solver: str = "lm", schedule=None, *, max_steps=None
     """``solve`` over a decreasing schedule of sigmas (default ``sigmas()``), each stage from
     the last one's q, then up to ``correct`` rounds of bias correction at CORRECT_BLUR times
     the last sigma (``corrected``; none where the last stage's model bias is below the
-    noise); returns the result with ``result.stages`` (one dict per stage), ``result.corrections`` (one per
-    round) and ``result.bias`` (the model bias against the noise, and the shift from the
-    stage or round before the last, in standard errors)."""
+    noise); returns the result with ``result.stages`` (one dict per stage),
+    ``result.corrections`` (one per round) and ``result.bias`` (the model bias against the
+    noise, and the shift from the stage or round before the last, in standard errors)."""
     schedule = sigmas() if schedule is None else list(schedule)
     if not schedule:
         raise FitArgumentError("an empty sigma schedule")
