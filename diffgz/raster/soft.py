@@ -117,19 +117,18 @@ def soft_fragments(screen, selection: SoftSelection, sigma, gamma) -> Fragments:
         valid = (tri < T) & selection.valid_tri[t] & ok & (d > -reach)
         return d, coverage.shading_barycentrics(bary, setup, sigma), z, valid
 
-    d, bary, z, valid = terms(tri)
+    # The runner-up as a (K+1)-th candidate: one set of terms (and of their gradient) in the
+    # program, not two; a second set, under a conditional, was a quarter of a soft
+    # gradient's fusions and of its compile time. Where no pixel has more than K candidates
+    # the runner-up is T everywhere, and its key 0 (it then costs 1 / K more terms). Its
+    # key is computed from the same materialised d and z' as the kept ones' keys.
+    every = jnp.concatenate([tri, selection.runner_up[None]])
+    d, bary, z, valid = terms(every)
     # Materialised: aggregate reads each candidate's terms in every pair it forms, and z'
     # must be computed once (``coverage.aggregate``).
     d, z, z_prime = materialized((d, z, coverage.inverse_depth(z, near, far)))
-
-    def runner_up_key(runner_up):
-        d_next, _, z_next, valid_next = terms(runner_up)
-        z_prime_next = coverage.inverse_depth(z_next, near, far)
-        return jnp.where(valid_next, coverage.selection_key(d_next, z_prime_next, sigma), 0)
-
-    # Only where some pixel had more than K candidates (elsewhere no candidate fades).
-    key_next = jax.lax.cond(selection.truncated > 0, runner_up_key, lambda r: jnp.zeros(r.shape, dtype),
-                            selection.runner_up)  # fmt: skip
+    key_next = jnp.where(valid[K], coverage.selection_key(d[K], z_prime[K], sigma), 0)
+    d, z, z_prime, valid, bary = d[:K], z[:K], z_prime[:K], valid[:K], tuple(b[:K] for b in bary)
     # The coverage and keys into memory: the fade amplifies the keys' rounding (by up to
     # 1.5 / FADE, or 1.5 / (DEPTH_FADE gamma) between full layers), which should not depend
     # on how XLA fuses the rest of the program.
