@@ -38,7 +38,7 @@ def keep_freed_memory(keep: int = KEEP) -> bool:
     DIFFGZ_MALLOC is "system" (then nothing is changed)."""
     if os.environ.get("DIFFGZ_MALLOC", "").strip().lower() == "system":
         return False
-    if platform.system() != "Linux" or platform.libc_ver()[0] != "glibc":
+    if not on_glibc():
         return False
     try:
         libc = ctypes.CDLL("libc.so.6")
@@ -47,6 +47,12 @@ def keep_freed_memory(keep: int = KEEP) -> bool:
     took = libc.mallopt(_M_MMAP_THRESHOLD, keep) == 1 and libc.mallopt(_M_TRIM_THRESHOLD, keep) == 1
     _state["kept"] = took
     return took
+
+
+def on_glibc() -> bool:
+    """Whether this process's C library is glibc (Linux), the only one whose allocator
+    ``keep_freed_memory`` sets."""
+    return platform.system() == "Linux" and platform.libc_ver()[0] == "glibc"
 
 
 def freed_memory_kept() -> bool:

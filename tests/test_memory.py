@@ -4,14 +4,15 @@ calls do not fault on fresh pages every time (page faults counted, not timed).""
 from __future__ import annotations
 
 import os
-import platform
 import subprocess
 import sys
 import textwrap
 
 import pytest
 
-GLIBC = platform.system() == "Linux" and platform.libc_ver()[0] == "glibc"
+from diffgz.memory import on_glibc
+
+GLIBC = on_glibc()
 
 # Allocate, touch and free a 64 MiB block (twice XLA's scratch for a soft gradient at 256^2,
 # and above glibc's own 32 MiB limit for heap blocks) five times; print the minor page faults
