@@ -158,7 +158,9 @@ def solve(
     Times, which add up to the call's: compile_s from the call to the first iteration
     (tracing, or reading back, and compiling init with the first loss, and the step); wall_s the
     iterations; analysis_s what follows them (standard errors, identifiability, the checks
-    behind "converged").
+    behind "converged"). A least-squares solver's standard errors use the Jacobian its state
+    holds at the last accepted step (the linear part of its ``jax.linearize``), so the
+    residual is not compiled a third time.
     History entries: iter, time_s (since the first iteration), loss, rmse, params (named
     and nested as ``FitResult.params``), q (the solver's coordinates, ``params`` module).
     scale: the solver steps in u * scale (default 1: u itself), so that a damped step (LM's
@@ -195,18 +197,29 @@ def solve(
     def init_arrays(u, d):  # the state's arrays, then the first loss (one program: one load)
         return _arrays(init(u, d)), loss_of(u, d)
 
-    def step_arrays(u, arrays, d):
+    def state_of(u, arrays, d):
         # The state's arrays into the state: its other parts (the solver's traced
         # functions) come from tracing init, as they do for the state init returns.
         shapes, others = eqx.partition(eqx.filter_eval_shape(init, u, d), _is_array_or_shape)
         tree = jax.tree_util.tree_structure(shapes)
-        state = eqx.combine(jax.tree_util.tree_unflatten(tree, arrays), others)
+        return eqx.combine(jax.tree_util.tree_unflatten(tree, arrays), others)
+
+    def step_arrays(u, arrays, d):
+        state = state_of(u, arrays, d)
         u, state, _ = optimiser.step(fn, u, d, {}, state, tags)
         done, result = optimiser.terminate(fn, u, d, {}, state, tags)
         loss = _loss_from_state(state)
         if loss is None or solver == "adam":  # Adam's state holds the loss before its update
             loss = loss_of(u, d)
         return u, _arrays(state), done, result, loss, spec.q_of_u(u / d[1])
+
+    def linearised(u, arrays, d):
+        # A least-squares state holds the residual and its linearisation (jax.linearize) at
+        # the accepted u: J in u from the linear part alone, and dq/du (diagonal: the
+        # bijectors act elementwise), without tracing the residual again.
+        info = state_of(u, arrays, d).f_info
+        _, dq_du = jax.jvp(spec.q_of_u, (u / d[1],), (jnp.ones_like(u),))
+        return info.jac.as_matrix(), info.residual, dq_du
 
     # Compiled programs of flat arrays, traced once per problem shape (``diffgz.programs``:
     # a second run of the same fit reads them back instead of tracing the renderer again).
@@ -226,6 +239,7 @@ def solve(
     t_start = time.perf_counter()
     it = 0
     q_at_u = None  # q of the last accepted step's u, as its program computed it
+    state_at_u = None  # and the solver's state there
     try:
         for it in range(1, max_steps + 1):
             out = step_c(u, state, data)
@@ -236,7 +250,7 @@ def solve(
                 message = f"stopped at iteration {it}: the loss became non-finite; returning the last finite iterate"
                 it -= 1
                 break
-            u, q_at_u = u_new, np.asarray(q, float)
+            u, q_at_u, state_at_u = u_new, np.asarray(q, float), state
             history.append(entry(it, elapsed, loss, q=q_at_u))
             report(history[-1])
             if solver in LEAST_SQUARES and _stalled(history, rtol):
@@ -260,7 +274,10 @@ def solve(
     q = q_at_u
     loss = history[-1]["loss"]  # at u: the last recorded iterate
     if uncertainty:
-        ident, se, meaningful = analyse(problem, q)
+        at_u = None
+        if solver in LEAST_SQUARES and state_at_u is not None:
+            at_u = kept("fit-linearised", linearised, u, state_at_u, data)(u, state_at_u, data)
+        ident, se, meaningful = analyse(problem, q, _jacobian_in_q(at_u, scale))
     else:
         ident, se, meaningful = {}, np.full(q.shape, np.nan), np.zeros(q.shape, bool)
     corner = _degenerate_corner(spec, q, ident)
@@ -286,6 +303,19 @@ def solve(
     return result
 
 
+def _jacobian_in_q(at_u, scale):
+    """(J = d r / d q, r) in float64 from ``linearised``'s (d r / d (u scale), r, dq/du), or
+    None (``analyse`` then computes J itself) where there is none or a component's dq/du is
+    too small to divide by (a saturated sigmoid: 0 in floating point)."""
+    if at_u is None:
+        return None
+    J_us, r, dq_du = (np.asarray(x, np.float64) for x in at_u)
+    if not np.all(np.isfinite(dq_du) & (np.abs(dq_du) > DQ_DU_FLOOR)):
+        return None
+    return J_us * scale / dq_du, r
+
+
+DQ_DU_FLOOR = 1e-30  # below this, J in q is not recovered from J in u (float32: 1e-38 is denormal)
 STALL_STEPS = 8  # a loss that no step lowers by more than STALL_RTOL, this many times, has converged
 STALL_RTOL = 1e-6  # (float32 rounding: the solver's own rtol on y may never be met there)
 

@@ -41,11 +41,13 @@ def jacobian(problem, q) -> tuple[np.ndarray, np.ndarray]:
     return np.asarray(J, np.float64), np.asarray(r, np.float64)
 
 
-def analyse(problem, q) -> tuple[dict, np.ndarray, np.ndarray]:
-    """(identifiability report, standard errors of q (NaN where none), meaningful mask)."""
+def analyse(problem, q, at_q=None) -> tuple[dict, np.ndarray, np.ndarray]:
+    """(identifiability report, standard errors of q (NaN where none), meaningful mask).
+    at_q: (J, r) at q where the caller has them (``solve``: from the solver's state), else
+    ``jacobian``'s."""
     spec = problem.spec
     names = spec.components
-    J, r = jacobian(problem, q)
+    J, r = jacobian(problem, q) if at_q is None else at_q
     m = problem.n_residuals
     n = J.shape[1]
     scale = np.linalg.norm(J, axis=0)

@@ -19,6 +19,7 @@ from fitting import FitError, build_problem, relative_error, solve, synthetic_ta
 from fitting.bijectors import EDGE
 from fitting.params import make_spec, parse_init
 from fitting.targets import decode
+from fitting.uncertainty import analyse
 
 REFERENCE_INIT = "kd=0.3,ks=0.8,ka=0.3,spec=5"
 
@@ -115,13 +116,19 @@ def test_noisy_errors_lie_within_three_standard_errors(small_teapot):
     target = synthetic_target(scene, noise=1 / 255, seed=0)
     problem = build_problem(scene, target, "kd,ks,spec,lights", "kd=0.4,ks=0.5,spec=10,lights=0.5", gauge="fix")
     truth = problem.spec.q_of_scene(scene)
-    result = solve(problem, "lm")
+    # (steps in u scaled unevenly: the same optimum, and J back in q without the scale)
+    result = solve(problem, "lm", scale=np.linspace(0.5, 2.0, problem.spec.size))
     q, se, meaningful = result.q, result.q_stderr, result.q_meaningful
     assert meaningful.all() and np.all(np.isfinite(se)) and np.all(se > 0)
     z = np.abs(q - truth) / se
     assert z.max() <= 3, dict(zip(problem.spec.components, z.round(2)))
     # The residual variance is the noise's: sd 1/255 within 5%.
     assert result.identifiability["residual_sd"] == pytest.approx(1 / 255, rel=0.05)
+    # solve's J and r come from the solver's state (its linearisation at the accepted step):
+    # the same standard errors as the residual's own jacfwd at q gives.
+    report, se_jacfwd, meaningful_jacfwd = analyse(problem, q)
+    np.testing.assert_allclose(se, se_jacfwd, rtol=1e-4)
+    assert (meaningful == meaningful_jacfwd).all() and report["rank"] == result.identifiability["rank"]
 
 
 @pytest.mark.slow
