@@ -132,7 +132,7 @@ def test_a_fits_programs_are_read_back_without_tracing(tmp_path, monkeypatch):
 
     first = fit()
     stored = {p.name.split("-")[1] for p in (tmp_path / "programs").glob("fit-*.jaxexport")}
-    assert stored == {"init", "step", "jacobian"}, stored
+    assert stored == {"init", "step", "linearised"}, stored
     records = [json.loads(p.read_text()) for p in (tmp_path / "programs").glob("fit-*.json")]
     assert all("ffi_targets" in r for r in records), records  # none noted as not exportable
     n_traced = len(traced)
