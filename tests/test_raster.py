@@ -52,25 +52,41 @@ def run(screen, width, height, tile=4, chunk=None, in_front=None):
     return _rasterize(screen, in_front, width, height, chunk=chunk, tile=tile)
 
 
-@pytest.mark.parametrize("seed", range(6))
-@pytest.mark.parametrize("tile, chunk, path", [(4, None, "kernel"), (8, None, "kernel"),
-                                              pytest.param(4, None, "jax", marks=pytest.mark.slow),
-                                              pytest.param(4, 7, "jax", marks=pytest.mark.slow)])  # fmt: skip
-def test_matches_all_pairs_model_on_exact_grid(seed, tile, chunk, path, request):
-    """Vertices on a 1/8-pixel grid: edge functions are exact in float32, so many samples lie
-    exactly on edges and the tie rule is exercised; depths are constant per triangle with
-    repeats, so the earlier-wins rule is too."""
+EXACT_W, EXACT_H = 37, 29  # not multiples of the tile
+
+
+def exact_grid(seed):
+    """60 triangles with vertices on a 1/8-pixel grid: edge functions are exact in float32,
+    so many samples lie exactly on edges and the tie rule is exercised; depths are constant
+    per triangle with repeats, so the earlier-wins rule is too."""
     rng = np.random.default_rng(seed)
-    T, W, H = 60, 37, 29  # not multiples of the tile
-    xy = rng.integers(-16, 8 * 40, size=(T, 3, 2)) / 8.0
-    z = rng.choice([0.2, 0.4, 0.6], size=(T, 1, 1)) * np.ones((1, 3, 1))
+    xy = rng.integers(-16, 8 * 40, size=(60, 3, 2)) / 8.0
+    z = rng.choice([0.2, 0.4, 0.6], size=(60, 1, 1)) * np.ones((1, 3, 1))
     screen = np.concatenate([xy, z], axis=-1)
     screen[5] = screen[4]  # a coincident pair: the earlier must win
-    if path == "jax":
-        request.getfixturevalue("pure_jax")
-    # chunk 7: the pairs visited over many loop steps, a triangle's tiles split across them.
-    frags = run(screen, W, H, tile=tile, chunk=chunk)
-    np.testing.assert_array_equal(np.asarray(frags.tri[..., 0]), brute_force(screen, W, H))
+    return screen
+
+
+@pytest.mark.parametrize("seed", range(6))
+@pytest.mark.parametrize("tile", [4, 8])
+def test_matches_all_pairs_model_on_exact_grid(seed, tile):
+    screen = exact_grid(seed)
+    frags = run(screen, EXACT_W, EXACT_H, tile=tile)
+    np.testing.assert_array_equal(np.asarray(frags.tri[..., 0]), brute_force(screen, EXACT_W, EXACT_H))
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("chunk", [None, 7])
+def test_pure_jax_path_matches_all_pairs_model_on_exact_grid(chunk, pure_jax):
+    """The same six grids on the pure-JAX path, in one test: its programs hold a host
+    callback (the pair-count check), which keeps them out of the compilation cache, so a
+    test a grid would compile the same program six times. Chunk 7: the pairs visited over
+    many loop steps, a triangle's tiles split across them."""
+    for seed in range(6):
+        screen = exact_grid(seed)
+        frags = run(screen, EXACT_W, EXACT_H, tile=4, chunk=chunk)
+        owner = brute_force(screen, EXACT_W, EXACT_H)
+        np.testing.assert_array_equal(np.asarray(frags.tri[..., 0]), owner, err_msg=f"seed {seed}")
 
 
 @pytest.mark.parametrize("seed", range(3))
