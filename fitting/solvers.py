@@ -156,7 +156,7 @@ def solve(
     progress: None (quiet), True (print to stderr) or a callable(entry dict).
     truth: the true q, to record the relative parameter error in the history (reports).
     Times, which add up to the call's: compile_s from the call to the first iteration
-    (tracing, or reading back, and compiling init with the first loss, and the step); wall_s the
+    (tracing, or reading back, and compiling init and the step, and the first loss); wall_s the
     iterations; analysis_s what follows them (standard errors, identifiability, the checks
     behind "converged"). A least-squares solver's standard errors use the Jacobian its state
     holds at the last accepted step (the linear part of its ``jax.linearize``), so the
@@ -194,8 +194,13 @@ def solve(
         f_struct, aux_struct = jax.eval_shape(fn, u, d)
         return optimiser.init(fn, u, d, {}, f_struct, aux_struct, tags)
 
-    def init_arrays(u, d):  # the state's arrays, then the first loss (one program: one load)
-        return _arrays(init(u, d)), loss_of(u, d)
+    # Every solver but Adam accepts its first step by construction: it evaluates the
+    # residual at u0 and stays there (optimistix's searches accept on first_step). That step
+    # gives the first loss, so init computes none: no program of the residual but the step.
+    evaluates_first = solver != "adam"
+
+    def init_arrays(u, d):  # the state's arrays (and Adam's first loss: one program)
+        return _arrays(init(u, d)), [] if evaluates_first else [loss_of(u, d)]
 
     def state_of(u, arrays, d):
         # The state's arrays into the state: its other parts (the solver's traced
@@ -224,9 +229,16 @@ def solve(
     # Compiled programs of flat arrays, traced once per problem shape (``diffgz.programs``:
     # a second run of the same fit reads them back instead of tracing the renderer again).
     kept = functools.partial(problem.compiled, key=(solver, repr((rtol, atol, learning_rate))))
-    *state, loss0 = kept("fit-init", init_arrays, u0, data)(u0, data)
+    state = kept("fit-init", init_arrays, u0, data)(u0, data)
+    if not evaluates_first:
+        *state, loss0 = state
     step_c = kept("fit-step", step_arrays, u0, state, data)
     n_state = len(state)
+    state_at_u = None  # the solver's state at u, once a step has been taken
+    if evaluates_first:  # (u stays u0; the state now holds the residual there)
+        out = step_c(u0, state, data)
+        state, loss0 = out[1 : 1 + n_state], out[3 + n_state]
+        state_at_u = state if math.isfinite(float(loss0)) else None
     report, finish = _progress(progress, max_steps)
     n_res = problem.n_residuals
     u = u0
@@ -239,7 +251,6 @@ def solve(
     t_start = time.perf_counter()
     it = 0
     q_at_u = None  # q of the last accepted step's u, as its program computed it
-    state_at_u = None  # and the solver's state there
     try:
         for it in range(1, max_steps + 1):
             out = step_c(u, state, data)
