@@ -68,8 +68,10 @@ def check(scene, K: int, name: str, weights) -> list[str]:
         worst = np.argsort(-per_pixel.ravel())[:3]
         where = ", ".join(f"{divmod(int(i), scene.width)} {per_pixel.flat[i]:.3g}" for i in worst)
         verdict = "ok" if rel <= tol else "FAIL"
-        lines.append(f"    h={h:g}: central difference {fd:.8g}, relative error {rel:.2e} "
-                     f"({verdict} at {tol:g}); largest pixel errors: {where}")
+        lines.append(
+            f"    h={h:g}: central difference {fd:.8g}, relative error {rel:.2e} "
+            f"({verdict} at {tol:g}); largest pixel errors: {where}"
+        )
     return lines
 
 

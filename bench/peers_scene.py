@@ -88,7 +88,10 @@ def numpy_value_and_grad(inputs, kd, ks, spec, target):
     r = image - target
     n = r.size
     r_pix = r.reshape(-1, 3)[pix] * ((C > 0) & (C < 1))  # the clamp passes no gradient
-    return np.sum(r * r) / n, (2 / n * np.sum(r_pix * diffuse, 0), 2 / n * np.sum(r_pix * specular, 0))
+    return np.sum(r * r) / n, (
+        2 / n * np.sum(r_pix * diffuse, 0),
+        2 / n * np.sum(r_pix * specular, 0),
+    )
 
 
 def diffgz_calls(scene, target):
@@ -97,7 +100,9 @@ def diffgz_calls(scene, target):
 
     def value_and_grad(s, mode):
         def loss(kd, ks):
-            image = diffgz.render(eqx.tree_at(lambda q: (q.material.kd, q.material.ks), s, (kd, ks)), mode)
+            image = diffgz.render(
+                eqx.tree_at(lambda q: (q.material.kd, q.material.ks), s, (kd, ks)), mode
+            )
             return jnp.mean((image - target) ** 2)
 
         return jax.value_and_grad(loss, argnums=(0, 1))(s.material.kd, s.material.ks)
@@ -123,13 +128,17 @@ def run(n_lat, n_lon, repeats):
     times = timed_side_by_side(list(calls.values()), repeats)
     _, (g_kd, g_ks) = calls[("hard", "grad")][0](scene)
     _, (n_kd, n_ks) = numpy_value_and_grad(inputs, kd, ks, spec, np_target)
-    grad_err = float(np.max(np.abs(np.concatenate([g_kd - n_kd, g_ks - n_ks]))) / np.max(np.abs(n_kd)))
+    grad_err = float(
+        np.max(np.abs(np.concatenate([g_kd - n_kd, g_ks - n_ks]))) / np.max(np.abs(n_kd))
+    )
     return scene.mesh.positions.shape[0], dict(zip(calls, times)), agree, grad_err
 
 
 def main():
     repeats, _ = parse_repeats(__doc__, "5 rounds instead of 20")
-    print(f"The peers' scene, 256x256, float32, {machine()}; medians of {repeats} interleaved rounds")
+    print(
+        f"The peers' scene, 256x256, float32, {machine()}; medians of {repeats} interleaved rounds"
+    )
     header = f"{'triangles':>9} {'row':<14} {'fwd ms':>8} {'x numpy':>8} {'grad ms':>8} {'x numpy':>8} {'compile s':>10}"
     print(header + "\n" + "-" * len(header))
     for n_lat, n_lon in ((16, 32), (50, 100)):

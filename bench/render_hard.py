@@ -26,7 +26,9 @@ def main():
             compile_s, warm_s = timed(diffgz.render, scene)
             rows.append((size, interp, pairs, chunk, compile_s, warm_s * 1e3))
     print(f"scene: {name}")
-    header = f"{'size':>6} {'interp':>8} {'pairs':>8} {'chunk':>7} {'compile s':>10} {'render() ms':>12}"
+    header = (
+        f"{'size':>6} {'interp':>8} {'pairs':>8} {'chunk':>7} {'compile s':>10} {'render() ms':>12}"
+    )
     print(header)
     print("-" * len(header))
     for size, interp, pairs, chunk, c, w in rows:

@@ -51,12 +51,18 @@ def case(triangles: int, size: int) -> dict:
 
     def soft_grad(s):
         def loss(kd, ks):
-            image = diffgz.render(eqx.tree_at(lambda q: (q.material.kd, q.material.ks), s, (kd, ks)), "soft")
+            image = diffgz.render(
+                eqx.tree_at(lambda q: (q.material.kd, q.material.ks), s, (kd, ks)), "soft"
+            )
             return jnp.mean(image**2)
 
         return jax.value_and_grad(loss, argnums=(0, 1))(s.material.kd, s.material.ks)
 
-    calls = {"hard": lambda s: diffgz.render(s), "soft": lambda s: diffgz.render(s, "soft"), "soft grad": soft_grad}
+    calls = {
+        "hard": lambda s: diffgz.render(s),
+        "soft": lambda s: diffgz.render(s, "soft"),
+        "soft grad": soft_grad,
+    }
     out = {"base_mb": base_mb}
     for name, fn in calls.items():
         if name == "soft grad":  # a grad of an eager render is traced: one program either way
@@ -96,7 +102,9 @@ def run_case(checkout: Path | None, triangles: int, size: int, timeout: float) -
 def main():
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--against", type=Path, help="another checkout, run side by side")
-    parser.add_argument("--triangles", type=int, nargs="+", default=list(TRIANGLES), choices=list(TRIANGLES))
+    parser.add_argument(
+        "--triangles", type=int, nargs="+", default=list(TRIANGLES), choices=list(TRIANGLES)
+    )
     parser.add_argument("--sizes", type=int, nargs="+", default=[256, 1024, 2048])
     parser.add_argument("--timeout", type=float, default=900, help="seconds per case")
     parser.add_argument("--case", type=int, nargs=2, help=argparse.SUPPRESS)
@@ -112,19 +120,25 @@ def main():
           f"warm seconds, peak resident MB")  # fmt: skip
     checkouts = [("this", None)] + ([(str(args.against), args.against)] if args.against else [])
     print("this: " + str(Path(diffgz.__file__).parent.parent))
-    header = f"{'checkout':<10} {'triangles':>9} {'size':>5} " + " ".join(f"{r + ' s':>11}" for r in ROWS)
+    header = f"{'checkout':<10} {'triangles':>9} {'size':>5} " + " ".join(
+        f"{r + ' s':>11}" for r in ROWS
+    )
     header += f" {'peak MB':>8} {'base MB':>8}"
     print(header + "\n" + "-" * len(header))
     for triangles in args.triangles:
         for size in args.sizes:
-            results = [(label, run_case(path, triangles, size, args.timeout)) for label, path in checkouts]
+            results = [
+                (label, run_case(path, triangles, size, args.timeout)) for label, path in checkouts
+            ]
             for label, r in results:
                 if "error" in r:
                     print(f"{label[:10]:<10} {triangles:>9} {size:>5} failed: {r['error']}")
                     continue
                 cells = " ".join(f"{r[row][1]:>11.3f}" if isinstance(r[row], list) else f"{'failed':>11}"
                                  for row in ROWS)  # fmt: skip
-                print(f"{label[:10]:<10} {triangles:>9} {size:>5} {cells} {r['peak_mb']:>8.0f} {r['base_mb']:>8.0f}")
+                print(
+                    f"{label[:10]:<10} {triangles:>9} {size:>5} {cells} {r['peak_mb']:>8.0f} {r['base_mb']:>8.0f}"
+                )
             if len(results) == 2 and not any("error" in r for _, r in results):
                 (_, new), (old_label, old) = results
                 ratios = " ".join(f"{old[row][1] / new[row][1]:>10.2f}x"

@@ -54,7 +54,9 @@ def error_table(repeats):
     scene, _ = teapot_or_torus(256, "normals")
     hard = np.asarray(diffgz.render(scene))
     rows = []
-    for sigma, k in [(s, K) for s in (2.0, 1.0, 0.5, 0.2, 0.1, 0.03, 0.01)] + [(SIGMA, k) for k in (1, 2, 8)]:
+    for sigma, k in [(s, K) for s in (2.0, 1.0, 0.5, 0.2, 0.1, 0.03, 0.01)] + [
+        (SIGMA, k) for k in (1, 2, 8)
+    ]:
 
         def fn(s, sg=sigma, kk=k):
             return diffgz.render(s, "soft", sigma=sg, gamma=1e-4, K=kk)
@@ -62,7 +64,16 @@ def error_table(repeats):
         _, warm = timed(fn, scene, repeats=repeats)
         err = np.abs(np.asarray(fn(scene)) - hard)
         truncated = int(diffgz.rasterize(scene, "soft", sigma=sigma, gamma=1e-4, K=k).truncated)
-        rows.append((sigma, k, warm * 1e3, float(err.mean()), float(np.mean(err.max(-1) > 1 / 255)) * 100, truncated))
+        rows.append(
+            (
+                sigma,
+                k,
+                warm * 1e3,
+                float(err.mean()),
+                float(np.mean(err.max(-1) > 1 / 255)) * 100,
+                truncated,
+            )
+        )
     return rows
 
 
@@ -78,7 +89,9 @@ def k_table(repeats):
             return diffgz.render(s, "soft", sigma=SIGMA, gamma=GAMMA, K=kk)
 
         def grad(s, kk=k):
-            return eqx.filter_grad(lambda p: jnp.sum(fwd(with_shading(s, p)) ** 2))(shading_leaves(s))
+            return eqx.filter_grad(lambda p: jnp.sum(fwd(with_shading(s, p)) ** 2))(
+                shading_leaves(s)
+            )
 
         (cf, wf), (cg, wg) = timed_side_by_side([(eqx.filter_jit(fwd), (scene,)), (eqx.filter_jit(grad), (scene,))],
                                                 repeats)  # fmt: skip
@@ -101,7 +114,9 @@ def main():
         print(header + "\n" + "-" * len(header))
         for label, c, w, mb in results:
             print(f"{label:<40} {c:>9.2f} {w:>9.2f} {w / hard_ms:>7.2f} {mb:>8.1f}")
-    print(f"\nK at 256x256 (sigma {SIGMA}, gamma {GAMMA}): first call (compiling) and warm, render and its material gradient")
+    print(
+        f"\nK at 256x256 (sigma {SIGMA}, gamma {GAMMA}): first call (compiling) and warm, render and its material gradient"
+    )
     header = f"{'K':>3} {'fwd first s':>11} {'fwd ms':>8} {'grad first s':>12} {'grad ms':>8} {'grad peak MB':>12} {'px over K':>10}"
     print(header + "\n" + "-" * len(header))
     for k, cf, wf, cg, wg, mb, trunc in k_table(repeats):

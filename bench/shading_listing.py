@@ -46,7 +46,7 @@ def main():
               f"{'fwd ms':>8} {'grad ms':>8}")  # fmt: skip
     print(header)
     print("-" * len(header))
-    for size in ((64, 256) if quick else (64, 128, 256, 512)):
+    for size in (64, 256) if quick else (64, 128, 256, 512):
         scene, name = teapot_or_torus(size, "normals")
         for mode in ("hard", "soft"):
             both = {kind: programs(scene, mode, kind == "listed") for kind in ("dense", "listed")}

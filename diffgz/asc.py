@@ -74,11 +74,15 @@ def parse_asc(text: str, path="<string>") -> AscMesh:
                 value = float(field)
             except ValueError:
                 if field.lower().startswith("triangle"):
-                    reason = (f"truncated triangle {triangle}: the next triangle's word "
-                              f"{field!r} comes after only {k} of its {NUMBERS_PER_TRIANGLE} numbers")
+                    reason = (
+                        f"truncated triangle {triangle}: the next triangle's word "
+                        f"{field!r} comes after only {k} of its {NUMBERS_PER_TRIANGLE} numbers"
+                    )
                 else:
-                    reason = (f"triangle {triangle}, vertex {vertex + 1}, field {name}: "
-                              f"{field!r} is not a number")
+                    reason = (
+                        f"triangle {triangle}, vertex {vertex + 1}, field {name}: "
+                        f"{field!r} is not a number"
+                    )
                 raise InputFileError(path, reason, line=line_of(field_offset)) from None
             if not np.isfinite(value):
                 raise InputFileError(

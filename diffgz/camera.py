@@ -27,9 +27,7 @@ def Xsp(width: int, height: int, dtype=jnp.float32):
     uses, is the same, and soft depth weights (SoftRas) want a normalised depth.
     """
     xs, ys = width / 2.0, height / 2.0
-    return jnp.array(
-        [[xs, 0, 0, xs], [0, -ys, 0, ys], [0, 0, 1, 0], [0, 0, 0, 1]], dtype=dtype
-    )
+    return jnp.array([[xs, 0, 0, xs], [0, -ys, 0, ys], [0, 0, 1, 0], [0, 0, 0, 1]], dtype=dtype)
 
 
 def Xpi(fov):

@@ -82,13 +82,20 @@ def common_options() -> argparse.ArgumentParser:
 
 
 def _parser():
-    parser = OneLineParser(prog="diffgz", description="Differentiable CSCI 580 Gz (HW4) renderer in JAX.")
+    parser = OneLineParser(
+        prog="diffgz", description="Differentiable CSCI 580 Gz (HW4) renderer in JAX."
+    )
     parser.add_argument("--version", action="version", version=f"diffgz {package_version()}")
     commands = parser.add_subparsers(dest="command", parser_class=OneLineParser)
-    p = commands.add_parser("render", parents=[common_options()],
-                            help="render a scene file (or the built-in default) to an image")
+    p = commands.add_parser(
+        "render",
+        parents=[common_options()],
+        help="render a scene file (or the built-in default) to an image",
+    )
     p.add_argument("scene", nargs="?", help="scene .json (default: the built-in torus scene)")
-    p.add_argument("-o", "--output", default="render.png", help="output .ppm or .png (default render.png)")
+    p.add_argument(
+        "-o", "--output", default="render.png", help="output .ppm or .png (default render.png)"
+    )
     p.add_argument("--interp", choices=INTERP_MODES, help="override the scene's interpolation mode")
     return parser
 

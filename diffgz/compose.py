@@ -44,7 +44,9 @@ def compose(
             pixels = pixels + w[..., k, None] * colors[..., k, :]
     else:
         w_first, colors_first = jnp.moveaxis(w, -1, 0), jnp.moveaxis(colors, -2, 0)  # (K, ...)
-        pixels = jax.lax.fori_loop(0, K, lambda k, p: p + w_first[k][..., None] * colors_first[k], pixels)
+        pixels = jax.lax.fori_loop(
+            0, K, lambda k, p: p + w_first[k][..., None] * colors_first[k], pixels
+        )
     if not fragments.listed:
         return pixels
     image = jnp.broadcast_to(background, (H * W, 3)).astype(pixels.dtype)

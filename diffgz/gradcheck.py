@@ -35,7 +35,11 @@ SIZE = 16
 T = 4
 TOLERANCE = {"float64": 1e-4, "float32": 1e-2}
 SHADING = ("ka", "kd", "ks", "spec", "light_color", "light_dir", "ambient")
-OFF = [[100.0, 100.0, 0.0], [101.0, 100.0, 0.0], [100.0, 101.0, 0.0]]  # a padding triangle, off screen
+OFF = [
+    [100.0, 100.0, 0.0],
+    [101.0, 100.0, 0.0],
+    [100.0, 101.0, 0.0],
+]  # a padding triangle, off screen
 H = np.array([0.3, 0.2, -0.93]) + np.array([0.0, 0.0, -1.0])
 H = H / np.linalg.norm(H)  # the half vector of light 0 and the eye: R.E = 1 there
 
@@ -96,7 +100,10 @@ def cases() -> list[Case]:
     for s in (0.0, 1.0, 32.0, 1e3, 1e4):
         c = Case(f"spec s = {s:g}", material={"spec": s})
         if s == 0:
-            c.exclude, c.note = ("spec",), "0^0 = 1 (powf): where R.E = 0 the term jumps from 1 at s = 0 to 0 for s > 0; d/ds there is 0"
+            c.exclude, c.note = (
+                ("spec",),
+                "0^0 = 1 (powf): where R.E = 0 the term jumps from 1 at s = 0 to 0 for s > 0; d/ds there is 0",
+            )
         out.append(c)
     one = _flat_normals([0.0, 0.0, -1.0])
     out.append(Case("R.E = 1 exactly", positions=_fill([FULL])[0], normals=one, light_dir=((0.0, 0.0, -1.0), (0.0, 0.0, -1.0)),
@@ -110,7 +117,10 @@ def cases() -> list[Case]:
         c = Case(f"N.L = {label}", positions=_fill([FULL])[0], normals=one, light_dir=((1.0, 0.0, -v), (1.0, 0.0, -v)),
                  fd_step=1e-9, note="smooth on its side of the sign rule (step 1e-9 < |N.L|)")  # fmt: skip
         if v == 0:
-            c.exclude, c.note = ("light_dir",), "sign rule boundary: the light adds nothing at N.L = 0 and its gradient in N and L is 0"
+            c.exclude, c.note = (
+                ("light_dir",),
+                "sign rule boundary: the light adds nothing at N.L = 0 and its gradient in N and L is 0",
+            )
         out.append(c)
     for v, label in ((1e-7, "+1e-7"), (-1e-7, "-1e-7"), (0.0, "0 exactly")):
         # N = (1, 0, -v): N.E = v; L = (0.6, 0, -0.8): N.L = 0.6 + 0.8 v (> 0).
@@ -162,12 +172,30 @@ def cases() -> list[Case]:
     behind = [[-1.0, -1.0, 0.0], [1.0, -1.0, 0.0], [0.0, 1.0, -2000.0]]
     out.append(Case("vertex behind the eye", positions=_fill([_base_positions()[0], behind])[0],
                     note="a triangle with a vertex behind the eye is skipped (no clipping, as the course)"))  # fmt: skip
-    straddle = [[-1.0, -1.0, -1500.0], [1.0, -1.0, -500.0], [0.0, 1.0, -500.0]]  # crosses the eye's plane
+    straddle = [
+        [-1.0, -1.0, -1500.0],
+        [1.0, -1.0, -500.0],
+        [0.0, 1.0, -500.0],
+    ]  # crosses the eye's plane
     out.append(Case("triangle straddling the eye", positions=_fill([_base_positions()[0], straddle])[0],
                     note="a vertex behind the eye: skipped (no clipping); one in the eye's plane is in front"))  # fmt: skip
     p, n = _fill(_base_positions()[:2])
-    out.append(Case("huge model coordinates (1e6)", positions=(np.asarray(p) * 1e6).tolist(), normals=n, scale=1e-6))
-    out.append(Case("tiny model coordinates (1e-6)", positions=(np.asarray(p) * 1e-6).tolist(), normals=n, scale=1e6))
+    out.append(
+        Case(
+            "huge model coordinates (1e6)",
+            positions=(np.asarray(p) * 1e6).tolist(),
+            normals=n,
+            scale=1e-6,
+        )
+    )
+    out.append(
+        Case(
+            "tiny model coordinates (1e-6)",
+            positions=(np.asarray(p) * 1e-6).tolist(),
+            normals=n,
+            scale=1e6,
+        )
+    )
     out.append(Case("FOV 1 degree", positions=p, normals=n, camera=((0.0, 0.0, -10.0), 1.0)))
     out.append(Case("FOV 179 degrees", positions=p, normals=n, camera=((0.0, 0.0, -10.0), 179.0)))
     for s in (1e-4, 1e-2, 1.0, 10.0):
@@ -176,8 +204,17 @@ def cases() -> list[Case]:
     for g in (1e-6, 1e-4, 1e-2, 1.0):
         out.append(Case(f"gamma = {g:g}", positions=p, normals=n, gamma=g, modes=("soft",), geometry=g >= 1e-2,
                         note="the depth sigmoid saturates to 0/1 for small gamma (float32 at |dz'| > 17 gamma)"))  # fmt: skip
-    out.append(Case("no triangle on screen", positions=[OFF] * T, normals=n, note="background only; every gradient is 0"))
-    out.append(Case("triangle covering the screen", positions=_fill([FULL])[0], normals=n[:1] + n[1:]))
+    out.append(
+        Case(
+            "no triangle on screen",
+            positions=[OFF] * T,
+            normals=n,
+            note="background only; every gradient is 0",
+        )
+    )
+    out.append(
+        Case("triangle covering the screen", positions=_fill([FULL])[0], normals=n[:1] + n[1:])
+    )
     out.append(Case("saturation: light colours 10", positions=p, normals=n, light_color=((10.0,) * 3, (10.0,) * 3),
                     note="the clamp to [0, 1]: no gradient flows through clamped pixels (0 there), the rest is smooth"))  # fmt: skip
     out.append(Case("generic (geometry compared)", positions=p, normals=n, geometry=True))
@@ -293,11 +330,17 @@ class Suite:
         p = shading_params(scene)
         geometry = (scene.mesh.positions, scene.mesh.normals)
         gp, gg = grad(p, geometry, scene, sigma, gamma)
-        grads = {**{k: np.asarray(v) for k, v in gp.items()}, "positions": np.asarray(gg[0]), "normals": np.asarray(gg[1])}
+        grads = {
+            **{k: np.asarray(v) for k, v in gp.items()},
+            "positions": np.asarray(gg[0]),
+            "normals": np.asarray(gg[1]),
+        }
         finite_f = bool(np.all(np.isfinite(img)))
         finite_g = all(bool(np.all(np.isfinite(v))) for v in grads.values())
         error, compared = self.compare(case, mode, grads)
-        return Row(case.name, mode, dname, finite_f, finite_g, error, compared, case.note, img, grads)
+        return Row(
+            case.name, mode, dname, finite_f, finite_g, error, compared, case.note, img, grads
+        )
 
     def fd_gradient(self, case: Case, mode: str) -> dict:
         """float64 central differences of the loss for every compared component."""
@@ -307,7 +350,9 @@ class Suite:
         p = {k: np.asarray(v, np.float64) for k, v in shading_params(scene).items()}
         geometry = (np.asarray(scene.mesh.positions), np.asarray(scene.mesh.normals))
         names = [k for k in SHADING if k not in case.exclude]
-        targets = [(k, None) for k in names] + ([("positions", 0)] if case.geometry and mode == "soft" else [])
+        targets = [(k, None) for k in names] + (
+            [("positions", 0)] if case.geometry and mode == "soft" else []
+        )
         # Every +h and -h evaluation of every component in one batch, padded to one size for
         # all cases (the unperturbed point): one compiled program per mode.
         batch = 2 * (sum(v.size for v in p.values()) + geometry[0].size)
@@ -341,7 +386,11 @@ class Suite:
         g = np.concatenate([grads[k].reshape(-1).astype(np.float64) for k in fd])
         f = np.concatenate([fd[k].reshape(-1) for k in fd])
         denominator = np.linalg.norm(f)
-        err = float(np.linalg.norm(g - f) / denominator) if denominator > 0 else float(np.linalg.norm(g))
+        err = (
+            float(np.linalg.norm(g - f) / denominator)
+            if denominator > 0
+            else float(np.linalg.norm(g))
+        )
         return err, ",".join(fd)
 
 

@@ -48,7 +48,9 @@ def png_bytes(rgb) -> bytes:
 
     h, w = rgb.shape[:2]
     out = io.BytesIO()
-    png.Writer(w, h, greyscale=False, bitdepth=8).write(out, np.ascontiguousarray(rgb).reshape(h, w * 3))
+    png.Writer(w, h, greyscale=False, bitdepth=8).write(
+        out, np.ascontiguousarray(rgb).reshape(h, w * 3)
+    )
     return out.getvalue()
 
 

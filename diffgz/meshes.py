@@ -41,7 +41,10 @@ def load_mesh(path) -> TriangleMesh:
         asc = read_asc(path)
         return TriangleMesh(asc.positions, asc.normals, False)
     if suffix not in MESH_SUFFIXES:
-        raise InputFileError(path, f"unknown mesh format {suffix or '(no suffix)'}: expected {', '.join(MESH_SUFFIXES)}")
+        raise InputFileError(
+            path,
+            f"unknown mesh format {suffix or '(no suffix)'}: expected {', '.join(MESH_SUFFIXES)}",
+        )
     try:
         data = path.read_bytes()
     except OSError as err:
@@ -83,7 +86,9 @@ def _fans(faces, n_vertices: int, what: str) -> np.ndarray:
         if polygons.shape[1] < 3:
             raise ValueError(f"{what}: a face needs at least 3 corners, got {polygons.shape[1]}")
         k = polygons.shape[1]
-        tri = np.stack([np.repeat(polygons[:, :1], k - 2, 1), polygons[:, 1:-1], polygons[:, 2:]], -1).reshape(-1, 3)
+        tri = np.stack(
+            [np.repeat(polygons[:, :1], k - 2, 1), polygons[:, 1:-1], polygons[:, 2:]], -1
+        ).reshape(-1, 3)
     else:
         rows = []
         for i, face in enumerate(faces):
@@ -154,7 +159,8 @@ def _read_ply(data: bytes, path: Path) -> TriangleMesh:
         raise InputFileError(path, "not a PLY file (no 'ply' ... 'end_header')")
     header = data[: end.start()].decode("ascii", "replace").splitlines()
     body = data[end.end() :]
-    fmt, elements = None, []  # elements: [name, count, [(name, type) or (name, count type, item type)]]
+    fmt = None
+    elements = []  # [name, count, [(name, type) or (name, count type, item type)]]
     for number, line in enumerate(header, 1):
         words = line.split()
         if not words or words[0] in ("ply", "comment", "obj_info"):
@@ -222,10 +228,17 @@ def _ply_binary(body: bytes, elements, order):
             tables[name] = {p[1]: rows[p[1]] for p in props}
         elif len(props) == 1:  # a face element: one list per row
             _, count_type, item_type, key = props[0]
-            ct, it = np.dtype(order + _PLY_TYPES[count_type]), np.dtype(order + _PLY_TYPES[item_type])
+            ct, it = (
+                np.dtype(order + _PLY_TYPES[count_type]),
+                np.dtype(order + _PLY_TYPES[item_type]),
+            )
             first = int(np.frombuffer(body, ct, 1, at)[0]) if count else 0
             uniform = np.dtype([("n", ct), ("i", it, (first,))])
-            rows = np.frombuffer(body, uniform, count, at) if count * uniform.itemsize <= len(body) - at else None
+            rows = (
+                np.frombuffer(body, uniform, count, at)
+                if count * uniform.itemsize <= len(body) - at
+                else None
+            )
             if rows is not None and np.all(rows["n"] == first):
                 tables[name] = {key: rows["i"].astype(np.int64)}
                 at += uniform.itemsize * count
@@ -243,4 +256,6 @@ def _ply_binary(body: bytes, elements, order):
 
 if __name__ == "__main__":  # python -m diffgz.meshes FILE: what was read
     m = load_mesh(sys.argv[1])
-    print(f"{len(m.positions)} triangles, normals {'computed (area-weighted)' if m.computed_normals else 'from the file'}")
+    print(
+        f"{len(m.positions)} triangles, normals {'computed (area-weighted)' if m.computed_normals else 'from the file'}"
+    )

@@ -86,7 +86,9 @@ def _raster_args(scene: Scene, mode: str, sigma, gamma, K):
 
 def _check_tile(tile, chunk):
     for name, value in (("tile", tile), ("chunk", chunk)):
-        if value is not None and (isinstance(value, bool) or not isinstance(value, int) or value < 1):
+        if value is not None and (
+            isinstance(value, bool) or not isinstance(value, int) or value < 1
+        ):
             raise DiffgzError(f"{name} must be a positive integer, got {value!r}")
 
 

@@ -16,4 +16,6 @@ class Progress:
         self.done += 1
         elapsed = time.perf_counter() - self.t0
         left = elapsed / self.done * (self.n - self.done)
-        return f"[{self.done}/{self.n} {self.what}, {elapsed:.0f} s so far, about {left:.0f} s left]"
+        return (
+            f"[{self.done}/{self.n} {self.what}, {elapsed:.0f} s so far, about {left:.0f} s left]"
+        )

@@ -70,7 +70,9 @@ def safe_pow(base, exponent):
 def _pow_parts(base, exponent):
     positive = base > 0
     log_base = jnp.log(jnp.where(positive, base, 1))
-    value = jnp.where(positive, jnp.exp(exponent * log_base), jnp.where(exponent == 0, 1, 0).astype(base.dtype))
+    value = jnp.where(
+        positive, jnp.exp(exponent * log_base), jnp.where(exponent == 0, 1, 0).astype(base.dtype)
+    )
     return value, positive, log_base
 
 

@@ -270,7 +270,10 @@ def scene_from_dict(data, base_dir=".", source="<scene>", dtype=jnp.float32) -> 
     height = c.integer(data["height"], "height", 1, MAX_RES)
 
     if not isinstance(data["mesh"], str) or not data["mesh"]:
-        c.fail("mesh", f"expected the path of an .asc, .obj or .ply file, got {json.dumps(data['mesh'])}")
+        c.fail(
+            "mesh",
+            f"expected the path of an .asc, .obj or .ply file, got {json.dumps(data['mesh'])}",
+        )
     mesh_path = Path(base_dir) / data["mesh"]
     if mesh_path.suffix.lower() not in MESH_SUFFIXES:
         c.fail("mesh", f"{data['mesh']}: expected an {', '.join(MESH_SUFFIXES)} file")
@@ -344,7 +347,9 @@ def scene_from_dict(data, base_dir=".", source="<scene>", dtype=jnp.float32) -> 
 
     read = load_mesh(mesh_path)
     if read.computed_normals:
-        warnings.warn(f"{mesh_path}: the mesh has no vertex normals; using area-weighted ones", stacklevel=2)
+        warnings.warn(
+            f"{mesh_path}: the mesh has no vertex normals; using area-weighted ones", stacklevel=2
+        )
     colors = None
     if interp == "flat" and lights.direction.shape[0] == 0:
         colors = as_array(application4_flat_colors(read.normals), dtype)
@@ -393,5 +398,7 @@ def load_scene(path, dtype=jnp.float32) -> Scene:
     try:
         data = json.loads(text)
     except json.JSONDecodeError as err:
-        raise InputFileError(path, f"invalid JSON: {err.msg} (column {err.colno})", line=err.lineno) from None
+        raise InputFileError(
+            path, f"invalid JSON: {err.msg} (column {err.colno})", line=err.lineno
+        ) from None
     return scene_from_dict(data, base_dir=path.parent, source=str(path), dtype=dtype)

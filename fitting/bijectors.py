@@ -61,8 +61,15 @@ class Bijector:
 UNIT = Bijector("unit", jax.nn.sigmoid, lambda q: _logit(np.clip(q, EDGE, 1 - EDGE)),
                 lambda q: (q >= 0) & (q <= 1), "[0, 1]",
                 lambda q: (q < AT_EDGE) | (q > 1 - AT_EDGE), (0.05, 0.95, False))  # fmt: skip
-COLOUR = Bijector("colour", jax.nn.softplus, lambda q: _softplus_inverse(np.maximum(q, EDGE)),
-                  lambda q: q >= 0, "(colours are >= 0)", lambda q: q < AT_EDGE, (0.05, 1.5, False))
+COLOUR = Bijector(
+    "colour",
+    jax.nn.softplus,
+    lambda q: _softplus_inverse(np.maximum(q, EDGE)),
+    lambda q: q >= 0,
+    "(colours are >= 0)",
+    lambda q: q < AT_EDGE,
+    (0.05, 1.5, False),
+)
 LOG = Bijector("log", jnp.exp, np.log, lambda q: q > 0, "(spec > 0: it is fitted on a log scale)",
                starts=(1.0, 100.0, True))  # fmt: skip
 FOV = Bijector("fov", lambda u: 180 * jax.nn.sigmoid(u), lambda q: _logit(q / 180),
@@ -97,6 +104,7 @@ def plane_frame(camera, xp=np):
 
     A worldup along the line of sight gives X = Y = 0 (offsets that move nothing), never NaN.
     xp: numpy for host values (float64), jax.numpy under a trace."""
+
     def unit(v):
         squared = xp.sum(v * v)
         positive = squared > 0

@@ -33,49 +33,100 @@ RESIDUAL_GAIN = 10  # residual image: 0.5 + gain * (render - target), per channe
 
 
 def _parser():
-    parser = OneLineParser(prog="python -m fitting", description="Fit diffgz materials and lights to images.")
-    parser.add_argument("--version", action="version", version=f"fitting (diffgz) {package_version()}")
+    parser = OneLineParser(
+        prog="python -m fitting", description="Fit diffgz materials and lights to images."
+    )
+    parser.add_argument(
+        "--version", action="version", version=f"fitting (diffgz) {package_version()}"
+    )
     commands = parser.add_subparsers(dest="command", parser_class=OneLineParser)
-    p = commands.add_parser("fit", parents=[common_options()], help="fit a scene's material and/or lights to target images")
+    p = commands.add_parser(
+        "fit",
+        parents=[common_options()],
+        help="fit a scene's material and/or lights to target images",
+    )
     p.add_argument("scene", nargs="?", help="scene .json (default: the built-in demo)")
-    p.add_argument("--target", action="append", default=[],
-                   help="target .ppm/.png; IMG@SCENE.json gives it its own scene (views, lightings)")
+    p.add_argument(
+        "--target",
+        action="append",
+        default=[],
+        help="target .ppm/.png; IMG@SCENE.json gives it its own scene (views, lightings)",
+    )
     p.add_argument("--fit", default=None, help=f"what to fit (default {DEMO_FIT})")
-    p.add_argument("--init", default=None,
-                   help="starting values, e.g. kd=0.3,ks=0.8,spec=5 or kd=0.7/0.6/0.5 (default: the scene's own "
-                        f"values, which a fit to a render of that scene starts at the answer; the demo: {DEMO_INIT})")
+    p.add_argument(
+        "--init",
+        default=None,
+        help="starting values, e.g. kd=0.3,ks=0.8,spec=5 or kd=0.7/0.6/0.5 (default: the scene's own "
+        f"values, which a fit to a render of that scene starts at the answer; the demo: {DEMO_INIT})",
+    )
     p.add_argument("--solver", default="lm", choices=("lm", "gn", "dogleg", "bfgs", "adam"))
     p.add_argument("--mode", default="hard", choices=("hard", "soft"))
-    p.add_argument("--mask", default="auto", choices=("auto", "all", "foreground"),
-                   help="pixels that count (auto: the foreground, where the geometry is fixed: the background "
-                        "carries only its 8-bit rounding; all pixels where the camera is fitted)")
+    p.add_argument(
+        "--mask",
+        default="auto",
+        choices=("auto", "all", "foreground"),
+        help="pixels that count (auto: the foreground, where the geometry is fixed: the background "
+        "carries only its 8-bit rounding; all pixels where the camera is fitted)",
+    )
     p.add_argument("--gauge", default="refuse", choices=("refuse", "fix", "report"))
-    p.add_argument("--encoding", default="auto", choices=("auto", "hw4", "linear"),
-                   help="how 8/16-bit targets map to colours (auto: 8-bit = HW4 display, 16-bit = linear)")
-    p.add_argument("--sigma", type=float, default=DEFAULT_SIGMA, help="soft mode: coverage blur, pixels")
-    p.add_argument("--gamma", type=float, default=DEFAULT_GAMMA, help="soft mode: depth temperature")
-    p.add_argument("--schedule", default="none",
-                   help="soft fits that move the camera: sigmas from coarse to fine, each stage starting from the "
-                        "last, e.g. 0.5,0.25,0.125 (auto: 0.5 px down to 1/32 in steps of sqrt 2, stopping where the "
-                        "soft model's bias is below the target's noise), then bias-correction rounds (--correct); "
-                        "the result reports each stage's model bias")
-    p.add_argument("--correct", type=int, default=None, metavar="N",
-                   help="with --schedule: at most N bias-correction rounds after the last stage (at twice its sigma), "
-                        "fitting the soft model to the target plus its bias against the hard render (0: none; default "
-                        "fitting.schedule.CORRECT_ROUNDS)")
-    p.add_argument("--K", type=int, default=DEFAULT_K,
-                   help="soft mode: candidates kept per pixel (a camera fit needs 8 or more)")
+    p.add_argument(
+        "--encoding",
+        default="auto",
+        choices=("auto", "hw4", "linear"),
+        help="how 8/16-bit targets map to colours (auto: 8-bit = HW4 display, 16-bit = linear)",
+    )
+    p.add_argument(
+        "--sigma", type=float, default=DEFAULT_SIGMA, help="soft mode: coverage blur, pixels"
+    )
+    p.add_argument(
+        "--gamma", type=float, default=DEFAULT_GAMMA, help="soft mode: depth temperature"
+    )
+    p.add_argument(
+        "--schedule",
+        default="none",
+        help="soft fits that move the camera: sigmas from coarse to fine, each stage starting from the "
+        "last, e.g. 0.5,0.25,0.125 (auto: 0.5 px down to 1/32 in steps of sqrt 2, stopping where the "
+        "soft model's bias is below the target's noise), then bias-correction rounds (--correct); "
+        "the result reports each stage's model bias",
+    )
+    p.add_argument(
+        "--correct",
+        type=int,
+        default=None,
+        metavar="N",
+        help="with --schedule: at most N bias-correction rounds after the last stage (at twice its sigma), "
+        "fitting the soft model to the target plus its bias against the hard render (0: none; default "
+        "fitting.schedule.CORRECT_ROUNDS)",
+    )
+    p.add_argument(
+        "--K",
+        type=int,
+        default=DEFAULT_K,
+        help="soft mode: candidates kept per pixel (a camera fit needs 8 or more)",
+    )
     p.add_argument("--max-steps", type=int, default=None)
-    p.add_argument("--starts", type=int, default=1,
-                   help="fit from N starts (--init first, then a Latin hypercube over the ranges); keep the best")
+    p.add_argument(
+        "--starts",
+        type=int,
+        default=1,
+        help="fit from N starts (--init first, then a Latin hypercube over the ranges); keep the best",
+    )
     p.add_argument("--float64", action="store_true", help="fit in float64 (default float32)")
-    p.add_argument("--out", default="result.json", help="result .json; the render and residual go beside it")
+    p.add_argument(
+        "--out", default="result.json", help="result .json; the render and residual go beside it"
+    )
     p.add_argument("--quiet", action="store_true", help="no per-iteration progress")
-    r = commands.add_parser("report", parents=[common_options()], help="error against run time of every solver and mode")
+    r = commands.add_parser(
+        "report", parents=[common_options()], help="error against run time of every solver and mode"
+    )
     r.add_argument("--out", default="report", help="output folder (CSV, plot, table)")
     r.add_argument("--quick", action="store_true", help="64 px only, fewer steps (for tests)")
     r.add_argument("--sizes", default=None, help="comma-separated sizes (default 64,128,256)")
-    commands.add_parser("stability", parents=[common_options()], help="finite values and gradients on stiff and extreme cases; stiff fits")
+    commands.add_parser(
+        "stability",
+        parents=[common_options()],
+        help="finite values and gradients on stiff and extreme cases; stiff fits",
+    )
     return parser
 
 
@@ -115,11 +166,15 @@ def _fit(args) -> int:
         from diffgz.presets import default_scene
 
         if args.target:
-            raise FitArgumentError("--target needs a scene file (the built-in demo makes its own target)")
+            raise FitArgumentError(
+                "--target needs a scene file (the built-in demo makes its own target)"
+            )
         scene = default_scene(dtype=dtype)
         scenes, targets = [scene], [synthetic_target(scene, quantize=True)]
         fit, init = args.fit or DEMO_FIT, args.init if args.init is not None else DEMO_INIT
-        print(f"built-in demo: the torus scene against its own 8-bit render, fitting {fit} from {init}")
+        print(
+            f"built-in demo: the torus scene against its own 8-bit render, fitting {fit} from {init}"
+        )
     else:
         if not args.target:
             raise FitArgumentError("give at least one --target image")
@@ -133,21 +188,29 @@ def _fit(args) -> int:
     problem = build_problem(scenes, targets, fit, init, mode=args.mode, mask=args.mask, gauge=args.gauge,
                             encoding=args.encoding, sigma=args.sigma, gamma=args.gamma, K=args.K)  # fmt: skip
     if schedule is not None and not (args.mode == "soft" and problem.spec.moves_geometry()):
-        raise FitArgumentError("--schedule needs --mode soft and a fit that moves the camera "
-                               "(camera, lookat, fov)")
+        raise FitArgumentError(
+            "--schedule needs --mode soft and a fit that moves the camera (camera, lookat, fov)"
+        )
     if schedule is not None and args.starts > 1:
         raise FitArgumentError("--schedule and --starts: give one of them")
     for note in problem.spec.notes:
         print(note)
     if problem.mask == "foreground":
-        print(f"mask: the foreground ({problem.n_residuals // 3} pixels); --mask all counts the background too")
+        print(
+            f"mask: the foreground ({problem.n_residuals // 3} pixels); --mask all counts the background too"
+        )
     print(f"fitting {len(problem.q0)} values ({', '.join(problem.spec.names)}) to {problem.n_residuals} residuals, "
           f"{args.solver}, {args.mode} mode, {np.dtype(dtype).name}; compiling...")  # fmt: skip
     t_solve = time.perf_counter()
     if schedule is not None:
-        result = solve_schedule(problem, args.solver, schedule, max_steps=args.max_steps,
-                                progress=not args.quiet,
-                                correct=CORRECT_ROUNDS if args.correct is None else args.correct)
+        result = solve_schedule(
+            problem,
+            args.solver,
+            schedule,
+            max_steps=args.max_steps,
+            progress=not args.quiet,
+            correct=CORRECT_ROUNDS if args.correct is None else args.correct,
+        )
         runs = [result]
     elif args.starts == 1:
         result = solve(problem, args.solver, max_steps=args.max_steps, progress=not args.quiet)
@@ -156,24 +219,34 @@ def _fit(args) -> int:
         result, runs = solve_starts(problem, args.starts, args.solver, max_steps=args.max_steps)
         for k, r in enumerate(runs):
             mark = "  <- best" if r is result else ""
-            print(f"  start {k}: loss {r.loss:.6e}, rmse {r.rmse:.3e}, {'converged' if r.converged else 'not converged'}{mark}")
+            print(
+                f"  start {k}: loss {r.loss:.6e}, rmse {r.rmse:.3e}, {'converged' if r.converged else 'not converged'}{mark}"
+            )
     t_output = time.perf_counter()
-    print(f"{result.message}: {result.iterations} iterations, loss {result.loss:.6e}, rmse {result.rmse:.3e}")
+    print(
+        f"{result.message}: {result.iterations} iterations, loss {result.loss:.6e}, rmse {result.rmse:.3e}"
+    )
     print(result.table())
     if result.stages is not None:
         for k, st in enumerate(result.stages):
-            print(f"  stage {k + 1}: sigma {st['sigma']:g} px, gamma {st['gamma']:.3g}: "
-                  f"{st['iterations']} iterations, rmse {st['rmse']:.3e}, "
-                  f"model bias {st['model_bias']:.3e}")
+            print(
+                f"  stage {k + 1}: sigma {st['sigma']:g} px, gamma {st['gamma']:.3g}: "
+                f"{st['iterations']} iterations, rmse {st['rmse']:.3e}, "
+                f"model bias {st['model_bias']:.3e}"
+            )
         for c in result.corrections:
             print(f"  bias correction {c['round']}: {c['iterations']} iterations, "
                   f"hard rmse {c['hard_rmse']:.3e}" + (f" (expected {c['expected_rmse']:.3e})"
                                                        if c["expected_rmse"] else ""))  # fmt: skip
         print(result.bias["message"])
     ident = result.identifiability
-    print(f"identifiability: rank {ident['rank']} of {ident['n_params']}, condition {ident['condition']:.3g}")
+    print(
+        f"identifiability: rank {ident['rank']} of {ident['n_params']}, condition {ident['condition']:.3g}"
+    )
     for null in ident["null_directions"]:
-        print(f"  null direction (singular value {null['singular_value']:.2g}): {null['direction']}")
+        print(
+            f"  null direction (singular value {null['singular_value']:.2g}): {null['direction']}"
+        )
     record = result.to_json()
     stem = out.with_suffix("")
     render_path, residual_path = Path(f"{stem}.render.png"), Path(f"{stem}.residual.png")

@@ -48,7 +48,9 @@ def expand_names(names, n_lights: int) -> list[str]:
         if f is None:
             raise FitArgumentError(f"unknown parameter {name!r}: expected one of {names_help()}")
         if f.index is not None and f.index >= n_lights:
-            raise FitArgumentError(f"--fit {name}: the scene has {n_lights} light(s), numbered from 0")
+            raise FitArgumentError(
+                f"--fit {name}: the scene has {n_lights} light(s), numbered from 0"
+            )
         out.append(name)
     seen = []
     for name in out:  # keep the first of repeats
@@ -58,7 +60,7 @@ def expand_names(names, n_lights: int) -> list[str]:
 
 
 def parse_init(text: str | dict | None) -> dict:
-    """"kd=0.3,ks=0.8,spec=5,light1=0.2/0.3/0.4" (or a dict) to {name: float array}.
+    """ "kd=0.3,ks=0.8,spec=5,light1=0.2/0.3/0.4" (or a dict) to {name: float array}.
 
     A single number applies to every channel; r/g/b as three numbers separated by "/".
     """
@@ -72,7 +74,9 @@ def parse_init(text: str | dict | None) -> dict:
             if not part.strip():
                 continue
             if "=" not in part:
-                raise FitArgumentError(f"--init {part.strip()!r}: expected name=value (e.g. kd=0.3 or kd=0.7/0.6/0.5)")
+                raise FitArgumentError(
+                    f"--init {part.strip()!r}: expected name=value (e.g. kd=0.3 or kd=0.7/0.6/0.5)"
+                )
             name, value = part.split("=", 1)
             items.append((name.strip(), value.strip()))
     out = {}
@@ -83,7 +87,9 @@ def parse_init(text: str | dict | None) -> dict:
             else:
                 numbers = [float(v) for v in np.ravel(np.asarray(value, dtype=float))]
         except ValueError:
-            raise FitArgumentError(f"--init {name}={value}: not a number (use 0.3 or 0.7/0.6/0.5)") from None
+            raise FitArgumentError(
+                f"--init {name}={value}: not a number (use 0.3 or 0.7/0.6/0.5)"
+            ) from None
         if not all(math.isfinite(v) for v in numbers) or len(numbers) not in (1, 2, 3):
             raise FitArgumentError(f"--init {name}={value}: expected 1 or 3 finite numbers")
         out[name] = np.asarray(numbers, dtype=float)
@@ -241,7 +247,9 @@ def gauge_ambiguities(names: list[str], scene: Scene) -> list[tuple[str, str, st
             out.append((trades, "light0",
                         f"per channel, {coefficients} * a with every light colour / a renders the same image"))  # fmt: skip
     if "ka" in names and "ambient" in names:
-        out.append(("ka and ambient", "ambient", "per channel only the product ka * ambient is seen"))
+        out.append(
+            ("ka and ambient", "ambient", "per channel only the product ka * ambient is seen")
+        )
     return out
 
 
@@ -264,7 +272,9 @@ def make_spec(names, scene: Scene, gauge: str = "refuse", mode: str = "hard") ->
         raise FitArgumentError(f"nothing to fit: name at least one of {names_help()}")
     moving = [n for n in names if field(n).type.geometry]
     if moving and mode != "soft":
-        raise FitArgumentError(f"fitting {', '.join(moving)} moves edges: use --mode soft (hard-mode gradients do not see edges)")
+        raise FitArgumentError(
+            f"fitting {', '.join(moving)} moves edges: use --mode soft (hard-mode gradients do not see edges)"
+        )
     held, notes = [], []
     for trades, hold, why in gauge_ambiguities(names, scene):
         if gauge == "refuse":

@@ -101,7 +101,9 @@ class Problem:
 
     def residual(self, q, data: Data):
         parts = []
-        for scene, fragments, target, mask in zip(data.scenes, data.fragments, data.targets, data.masks):
+        for scene, fragments, target, mask in zip(
+            data.scenes, data.fragments, data.targets, data.masks
+        ):
             parts.append(((self._image(scene, fragments, q, data) - target) * mask).reshape(-1))
         return parts[0] if len(parts) == 1 else jnp.concatenate(parts)
 
@@ -163,7 +165,9 @@ def build_problem(
     targets = [as_target(t, encoding) for t in targets]
     scenes = list(scene) if isinstance(scene, (list, tuple)) else [scene] * len(targets)
     if len(scenes) != len(targets):
-        raise FitError(f"{len(scenes)} scenes for {len(targets)} targets: give one scene, or one per target")
+        raise FitError(
+            f"{len(scenes)} scenes for {len(targets)} targets: give one scene, or one per target"
+        )
     lights = {s.lights.color.shape[0] for s in scenes}
     if len(lights) != 1:
         raise FitError("the scenes of a multi-view fit must have the same number of lights")
@@ -173,7 +177,9 @@ def build_problem(
     init = parse_init(init)
     unknown = [n for n in init if n not in _init_names(spec)]
     if unknown:
-        raise FitArgumentError(f"--init {unknown[0]}: not a fitted parameter (fitted: {', '.join(spec.names)})")
+        raise FitArgumentError(
+            f"--init {unknown[0]}: not a fitted parameter (fitted: {', '.join(spec.names)})"
+        )
     q0 = spec.q_of_scene(scenes[0], _expand_init(init, spec))
 
     frags, images, masks = [], [], []
@@ -215,7 +221,7 @@ def _drawn(rows, width: int, height: int) -> np.ndarray:
 
 
 def resolve_mask(mask: str, spec: ParamSpec) -> str:
-    """"auto": "foreground" where the geometry is fixed, else "all".
+    """ "auto": "foreground" where the geometry is fixed, else "all".
 
     The background is a known constant that no fitted value changes, so its pixels carry no
     information on a fit of material or lights, only the quantisation of the target: the
@@ -244,7 +250,12 @@ def _expand_init(init: dict, spec: ParamSpec) -> dict:
 
 
 def synthetic_target(
-    scene: Scene, quantize: bool = False, noise: float = 0.0, seed: int = 0, mode: str = "hard", **soft
+    scene: Scene,
+    quantize: bool = False,
+    noise: float = 0.0,
+    seed: int = 0,
+    mode: str = "hard",
+    **soft,
 ) -> Target:
     """The scene's own render (hard, or soft with ``soft`` = sigma, gamma, K) as a target:
     float, or quantised as an HW4 8-bit display (bin centres), plus Gaussian noise of
@@ -264,4 +275,6 @@ def synthetic_target(
     if quantize:
         display = np.asarray(diffgz.display(as_array(image, scene.dtype)))
         return decode(to_8bit(display), "hw4", "<synthetic 8-bit>")
-    return Target(image, "<synthetic>" if not noise else f"<synthetic, noise {noise:g}>", "float", None)
+    return Target(
+        image, "<synthetic>" if not noise else f"<synthetic, noise {noise:g}>", "float", None
+    )

@@ -55,7 +55,9 @@ def run_one(size, mode, noise, solver, max_steps=None):
     return result, name
 
 
-def run_report(out, quick: bool = False, sizes=None, solvers=SOLVERS, modes=("hard", "soft")) -> dict:
+def run_report(
+    out, quick: bool = False, sizes=None, solvers=SOLVERS, modes=("hard", "soft")
+) -> dict:
     """Run the grid, write the files, print the summary; returns {"rows", "summary"}."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
@@ -110,7 +112,15 @@ def adam_ratios(summary) -> list[dict]:
         key = f"time_to_{t:g}"
         parts = []
         for lm in (r for r in summary if r["solver"] == "lm"):
-            adam = next((r for r in summary if r["solver"] == "adam" and all(r[k] == lm[k] for k in ("size", "mode", "target"))), None)
+            adam = next(
+                (
+                    r
+                    for r in summary
+                    if r["solver"] == "adam"
+                    and all(r[k] == lm[k] for k in ("size", "mode", "target"))
+                ),
+                None,
+            )
             if adam is None or lm[key] is None:
                 continue
             where = f"{lm['size']} {lm['mode']} {lm['target']}"
@@ -118,7 +128,9 @@ def adam_ratios(summary) -> list[dict]:
                 parts.append((where, None, lm[key]))
             else:
                 parts.append((where, adam[key] / max(lm[key], 1e-9), lm[key]))
-        text = "; ".join(f"{w}: " + ("Adam never reached it" if r is None else f"{r:.0f}x") for w, r, _ in parts)
+        text = "; ".join(
+            f"{w}: " + ("Adam never reached it" if r is None else f"{r:.0f}x") for w, r, _ in parts
+        )
         out.append({"threshold": t, "ratios": parts, "text": text or "n/a"})
     return out
 
@@ -181,7 +193,11 @@ def plot(history_rows, summary, path):
             for mode, style in (("hard", "-"), ("soft", "--")):
                 for solver in SOLVERS:
                     key = (size, mode, target, solver)
-                    h = [e for e in history_rows if (e["size"], e["mode"], e["target"], e["solver"]) == key]
+                    h = [
+                        e
+                        for e in history_rows
+                        if (e["size"], e["mode"], e["target"], e["solver"]) == key
+                    ]
                     h = [e for e in h if e["iter"] > 0]  # iterate 0 has no time after compiling
                     if h:
                         ax.loglog([e["time_s"] for e in h], [e["param_error"] for e in h], style,

@@ -101,8 +101,9 @@ def sigmas(start: float = SCHEDULE_START, floor: float = SCHEDULE_FLOOR) -> list
     """The automatic schedule: start / 2^(k SCHEDULE_STEP), k = 0, 1, ... down to floor
     (inclusive)."""
     if not (0 < floor <= start) or not math.isfinite(start):
-        raise FitArgumentError(f"a schedule from sigma {start:g} to {floor:g}: "
-                               "expected 0 < floor <= start")
+        raise FitArgumentError(
+            f"a schedule from sigma {start:g} to {floor:g}: expected 0 < floor <= start"
+        )
     count = int(math.floor(math.log2(start / floor) / SCHEDULE_STEP + 1e-9))
     return [float(start) / 2 ** (k * SCHEDULE_STEP) for k in range(count + 1)]
 
@@ -116,8 +117,9 @@ def parse_schedule(text: str) -> list[float] | None:
     try:
         values = [float(v) for v in text.split(",") if v.strip()]
     except ValueError:
-        raise FitArgumentError(f"--schedule {text}: expected auto, none or sigmas such as "
-                               "4,2,1,0.5") from None
+        raise FitArgumentError(
+            f"--schedule {text}: expected auto, none or sigmas such as 4,2,1,0.5"
+        ) from None
     if not values or not all(math.isfinite(v) and v > 0 for v in values):
         raise FitArgumentError(f"--schedule {text}: sigmas must be positive numbers")
     if any(b >= a for a, b in zip(values, values[1:])):
@@ -198,9 +200,17 @@ def jacobian_scale(problem, q) -> np.ndarray:
     return np.where(np.isfinite(norms) & (norms > 0), norms, 1.0)
 
 
-def solve_schedule(problem, solver: str = "lm", schedule=None, *, max_steps=None,
-                   progress=None, stage_steps: int = STAGE_STEPS, truth=None,
-                   correct: int = CORRECT_ROUNDS) -> FitResult:
+def solve_schedule(
+    problem,
+    solver: str = "lm",
+    schedule=None,
+    *,
+    max_steps=None,
+    progress=None,
+    stage_steps: int = STAGE_STEPS,
+    truth=None,
+    correct: int = CORRECT_ROUNDS,
+) -> FitResult:
     """``solve`` over a decreasing schedule of sigmas (default ``sigmas()``), each stage from
     the last one's q, then up to ``correct`` rounds of bias correction at CORRECT_BLUR times
     the last sigma (``corrected``; none where the last stage's model bias is below the
@@ -233,8 +243,10 @@ def solve_schedule(problem, solver: str = "lm", schedule=None, *, max_steps=None
         t_stage = time.perf_counter()
         staged = problem.with_blur(sigma, sigma * ratio, q)
         last = k == len(schedule) - 1
-        say(f"stage {k + 1} of at most {len(schedule)}: sigma {sigma:g} px, "
-            f"gamma {sigma * ratio:.3g}")
+        say(
+            f"stage {k + 1} of at most {len(schedule)}: sigma {sigma:g} px, "
+            f"gamma {sigma * ratio:.3g}"
+        )
         r = run(staged, q, max_steps if last else min(stage_steps, max_steps or stage_steps), k)
         bias = model_bias(staged, r.q)
         below = noise is not None and bias <= noise
@@ -245,8 +257,10 @@ def solve_schedule(problem, solver: str = "lm", schedule=None, *, max_steps=None
             "time_s": spent, "q": [float(x) for x in r.q],
             "analysis_s": spent - r.compile_s - r.wall_s,  # the rest: scale, bias, checks
         })  # fmt: skip
-        say(f"  sigma {sigma:g}: {r.iterations} iterations, rmse {r.rmse:.3e}, "
-            f"model bias {bias:.3e}" + (f" (noise {noise:.3e})" if noise is not None else ""))
+        say(
+            f"  sigma {sigma:g}: {r.iterations} iterations, rmse {r.rmse:.3e}, "
+            f"model bias {bias:.3e}" + (f" (noise {noise:.3e})" if noise is not None else "")
+        )
         previous, q, result = (q if k else None), np.asarray(r.q, float), r
         if below or last:
             break
@@ -257,8 +271,10 @@ def solve_schedule(problem, solver: str = "lm", schedule=None, *, max_steps=None
         at_q = _renders(staged, q)  # one render a round: for its targets and its hard rmse
         hard_rmse, expected = hard_fit(staged, q, noise, at_q)
         for k in range(correct):
-            say(f"bias correction {k + 1} of at most {correct}: at sigma {staged.sigma:g} px, "
-                f"hard rmse {hard_rmse:.3e}" + (f" (expected {expected:.3e})" if expected else ""))
+            say(
+                f"bias correction {k + 1} of at most {correct}: at sigma {staged.sigma:g} px, "
+                f"hard rmse {hard_rmse:.3e}" + (f" (expected {expected:.3e})" if expected else "")
+            )
             r = run(corrected(staged, q, at_q), q, CORRECT_STEPS, f"correction {k + 1}")
             at_r = _renders(staged, r.q)
             rmse_k, expected = hard_fit(staged, r.q, noise, at_r)
@@ -330,18 +346,27 @@ def _judge(result, stages, rounds, previous, noise) -> None:
     notes = []
     if noise is not None and bias > noise and not rounds:
         dominated[:] = True
-        notes.append(f"the soft model's bias ({bias:.2e} rms at sigma {stages[-1]['sigma']:g} px) "
-                     f"is above the targets' noise ({noise:.2e})")
+        notes.append(
+            f"the soft model's bias ({bias:.2e} rms at sigma {stages[-1]['sigma']:g} px) "
+            f"is above the targets' noise ({noise:.2e})"
+        )
     if in_se is not None and np.any(in_se > BIAS_SIGMAS):
         dominated |= in_se > BIAS_SIGMAS
         names = [c for c, d in zip(result.problem.spec.components, in_se > BIAS_SIGMAS) if d]
-        before = ("the bias-correction round before" if len(rounds) > 1 else
-                  "the last stage" if rounds else f"the stage before, at sigma {stages[-2]['sigma']:g} px")
-        notes.append(f"{before} differs in {', '.join(names)} by more than {BIAS_SIGMAS:g} "
-                     "standard errors")
+        before = (
+            "the bias-correction round before"
+            if len(rounds) > 1
+            else "the last stage"
+            if rounds
+            else f"the stage before, at sigma {stages[-2]['sigma']:g} px"
+        )
+        notes.append(
+            f"{before} differs in {', '.join(names)} by more than {BIAS_SIGMAS:g} standard errors"
+        )
     if noise is None:
-        notes.append("the targets' noise is unknown (float images): "
-                     "the bias is not compared with it")
+        notes.append(
+            "the targets' noise is unknown (float images): the bias is not compared with it"
+        )
     # Not at an optimum: no standard error of it means anything.
     if rounds:
         short = short_of_hard_optimum(result.rmse, rounds[-1]["expected_rmse"])
@@ -356,8 +381,10 @@ def _judge(result, stages, rounds, previous, noise) -> None:
         message = "the standard errors are not dominated by model bias"
         message += f" ({'; '.join(notes)})" if notes else ""
         if rounds:
-            message += (f" (bias-corrected at sigma {rounds[-1]['sigma']:g} px: the soft "
-                        "model's bias is taken out of the residual)")
+            message += (
+                f" (bias-corrected at sigma {rounds[-1]['sigma']:g} px: the soft "
+                "model's bias is taken out of the residual)"
+            )
     result.bias = {
         "model_bias": bias, "noise": noise, "sigma": stages[-1]["sigma"],
         "gamma": stages[-1]["gamma"], "dominated": bool(dominated.any()), "message": message,

@@ -105,14 +105,20 @@ class FitResult:
             "solver": self.solver,
             "mode": self.problem.mode,
             "dtype": str(self.problem.data.targets[0].dtype),
-            "targets": [{"source": s, "encoding": e} for s, e in zip(self.problem.sources, self.problem.encodings)],
+            "targets": [
+                {"source": s, "encoding": e}
+                for s, e in zip(self.problem.sources, self.problem.encodings)
+            ],
             "compile_s": self.compile_s,
             "wall_s": self.wall_s,
             "analysis_s": self.analysis_s,
             "identifiability": self.identifiability,
             "history": self.history,
-            **({"stages": self.stages, "corrections": self.corrections, "bias": self.bias}
-               if self.stages is not None else {}),
+            **(
+                {"stages": self.stages, "corrections": self.corrections, "bias": self.bias}
+                if self.stages is not None
+                else {}
+            ),
         }
 
 
@@ -247,7 +253,10 @@ def solve(
     history = [entry(0, 0.0, loss0, q=problem.q0)]
     compile_s = time.perf_counter() - t0
     report(history[-1])
-    message, converged = f"stopped after max_steps = {max_steps} steps without meeting rtol/atol", False
+    message, converged = (
+        f"stopped after max_steps = {max_steps} steps without meeting rtol/atol",
+        False,
+    )
     t_start = time.perf_counter()
     it = 0
     q_at_u = None  # q of the last accepted step's u, as its program computed it
@@ -271,7 +280,9 @@ def solve(
             if bool(done):
                 result = jax.tree_util.tree_unflatten(_RESULT, [code])
                 converged = bool(result == optx.RESULTS.successful)
-                message = "converged (rtol/atol met)" if converged else f"stopped: {optx.RESULTS[result]}"
+                message = (
+                    "converged (rtol/atol met)" if converged else f"stopped: {optx.RESULTS[result]}"
+                )
                 break
     except KeyboardInterrupt:  # keep the work done so far
         it = len(history) - 1
@@ -299,7 +310,8 @@ def solve(
         if at_edge(spec, q).any():  # only then is the gradient needed (one more compile)
             # In q, not u: at a saturated sigmoid the gradient in u is 0 in floating point.
             g_q = jax.grad(lambda q_, d: 0.5 * jnp.sum(problem.residual(q_, d) ** 2))(
-                jnp.asarray(q, dtype), problem.data)
+                jnp.asarray(q, dtype), problem.data
+            )
             wrong = _pushing_out(spec, q, np.asarray(g_q, float)) or wrong
         if wrong:
             converged, message = False, wrong
@@ -327,7 +339,8 @@ def _jacobian_in_q(at_u, scale):
 
 
 DQ_DU_FLOOR = 1e-30  # below this, J in q is not recovered from J in u (float32: 1e-38 is denormal)
-STALL_STEPS = 8  # a loss that no step lowers by more than STALL_RTOL, this many times, has converged
+# A loss that no step lowers by more than STALL_RTOL, STALL_STEPS times, has converged.
+STALL_STEPS = 8
 STALL_RTOL = 1e-6  # (float32 rounding: the solver's own rtol on y may never be met there)
 
 
@@ -389,7 +402,12 @@ def _above_noise(problem, rmse) -> str | None:
 
 
 def _entry(it, t, loss, *, q, n_res, truth, named):
-    e = {"iter": it, "time_s": round(t, 6), "loss": loss, "rmse": math.sqrt(2 * loss / max(n_res, 1))}
+    e = {
+        "iter": it,
+        "time_s": round(t, 6),
+        "loss": loss,
+        "rmse": math.sqrt(2 * loss / max(n_res, 1)),
+    }
     if truth is not None:
         e["param_error"] = relative_error(q, truth)
     e["params"] = named(q)
@@ -438,6 +456,7 @@ PROGRESS_EVERY_S = 0.5  # past the first 10 iterations, a progress line at most 
 def _progress(progress, max_steps: int):
     """``(report, finish)``: ``report(entry)`` for each iteration, and ``finish(entry)`` at
     the end, which shows the last iteration where the printed log passed over it."""
+
     def quiet(entry):
         return None
 
@@ -455,7 +474,10 @@ def _progress(progress, max_steps: int):
             return
         skipped = it - last["iter"] - 1
         if skipped > 0:
-            print(f"  ({skipped} iterations not shown: every one is in the result's history)", file=sys.stderr)
+            print(
+                f"  ({skipped} iterations not shown: every one is in the result's history)",
+                file=sys.stderr,
+            )
         last.update(time=t, iter=it)
         extra = f"  param err {entry['param_error']:.2e}" if "param_error" in entry else ""
         left = ""
@@ -483,7 +505,11 @@ def _fill_params(result: FitResult, q, se, meaningful):
         if f.type.bijector in (bijectors.DIRECTION, bijectors.PLANE):  # G diag(se^2) G^T
             part = jnp.asarray(q[i : i + f.size])
             G = np.asarray(jax.jacfwd(lambda x: q_to_p(f, x, scene))(part), float)
-            e = np.sqrt(np.maximum((G * G) @ (e * e), 0)) if np.all(np.isfinite(e)) else np.full(3, np.nan)
+            e = (
+                np.sqrt(np.maximum((G * G) @ (e * e), 0))
+                if np.all(np.isfinite(e))
+                else np.full(3, np.nan)
+            )
         errors[f.name] = np.where(np.isfinite(e), e, np.nan)
         ok[f.name] = bool(np.all(meaningful[i : i + f.size]))
         i += f.size
@@ -508,7 +534,11 @@ def start_points(problem, n: int, seed: int = 0) -> list:
     q0 = np.asarray(problem.q0, float)
     m = n - 1
     # Latin hypercube: column j puts one of the m starts in each of m strata of [0, 1).
-    strata = np.stack([rng.permutation(m) for _ in range(q0.size)], axis=1) if m else np.zeros((0, q0.size))
+    strata = (
+        np.stack([rng.permutation(m) for _ in range(q0.size)], axis=1)
+        if m
+        else np.zeros((0, q0.size))
+    )
     u = (strata + rng.uniform(size=strata.shape)) / max(m, 1)
     points = [q0]
     for k in range(m):
@@ -523,7 +553,9 @@ def start_points(problem, n: int, seed: int = 0) -> list:
     return points
 
 
-def solve_starts(problem, starts: int, solver: str = "lm", *, seed: int = 0, progress=None, **options):
+def solve_starts(
+    problem, starts: int, solver: str = "lm", *, seed: int = 0, progress=None, **options
+):
     """``solve`` from ``start_points(problem, starts)``; returns (the result of least loss,
     every result in start order). A converged result is preferred to a lower loss that did
     not converge only when their losses agree to 1e-6 relative."""

@@ -20,8 +20,12 @@ from diffgz.scene import Material
 
 def main(argv=None) -> int:
     t0 = time.perf_counter()
-    print("diffgz stability: forward and gradient finite; gradient error against float64 central differences")
-    print(f"(tolerance {TOLERANCE['float64']:g} in float64, {TOLERANCE['float32']:g} in float32); 16x16 scenes\n")
+    print(
+        "diffgz stability: forward and gradient finite; gradient error against float64 central differences"
+    )
+    print(
+        f"(tolerance {TOLERANCE['float64']:g} in float64, {TOLERANCE['float32']:g} in float32); 16x16 scenes\n"
+    )
     print(header())
     rows = run_suite(progress=True)
     failed = [r for r in rows if not passes(r)]
@@ -65,12 +69,22 @@ def stiff_cases():
         ("Kd from 0.01", base, "kd", "kd=0.01", {}),
         ("light colours from 0", base, "lights", "lights=0", {}),
         ("saturation (lights x 3), Kd from 0.3", bright, "kd", "kd=0.3", {}),
-        ("8-bit target (128 px), kd,ks,spec from far", default_scene(128, 128), "kd,ks,spec", "kd=0.05,ks=0.9,spec=2",
-         {"quantize": True}),
+        (
+            "8-bit target (128 px), kd,ks,spec from far",
+            default_scene(128, 128),
+            "kd,ks,spec",
+            "kd=0.05,ks=0.9,spec=2",
+            {"quantize": True},
+        ),
         # Here LM turns the broad highlight off (Ks -> 0) and spec -> infinity: a corner
         # where spec has no effect. It must say so, not return it as an answer.
-        ("8-bit target (256 px), from ks=0.9, spec=2", default_scene(256, 256), "kd,ks,spec", "kd=0.05,ks=0.9,spec=2",
-         {"quantize": True}),
+        (
+            "8-bit target (256 px), from ks=0.9, spec=2",
+            default_scene(256, 256),
+            "kd,ks,spec",
+            "kd=0.05,ks=0.9,spec=2",
+            {"quantize": True},
+        ),
     ]
 
 
@@ -82,17 +96,32 @@ def stiff_fits(progress: bool = False) -> list[StiffFit]:
     cases = stiff_cases()
     done = Progress(len(cases), "fits")
     if progress:
-        print(f"\nstiff fits (torus, 64x64 unless named, hard mode, LM, float32)\n{'case':<40} {'rel err':>9} {'iters':>5} {'wall s':>7}  result")
+        print(
+            f"\nstiff fits (torus, 64x64 unless named, hard mode, LM, float32)\n{'case':<40} {'rel err':>9} {'iters':>5} {'wall s':>7}  result"
+        )
     for name, scene, fit, init, opts in cases:
         target = synthetic_target(scene, **opts)
         problem = build_problem(scene, target, fit, init)
         truth = problem.spec.q_of_scene(scene)
         r = solve(problem, "lm", truth=truth, max_steps=200)
         finite = bool(np.all(np.isfinite(r.q)))
-        s = StiffFit(name, fit, init, relative_error(r.q, truth), r.iterations, r.wall_s, r.converged, r.message, finite, r.history)
+        s = StiffFit(
+            name,
+            fit,
+            init,
+            relative_error(r.q, truth),
+            r.iterations,
+            r.wall_s,
+            r.converged,
+            r.message,
+            finite,
+            r.history,
+        )
         out.append(s)
         if progress:
-            print(f"{name:<40} {s.relative_error:>9.2e} {s.iterations:>5} {s.wall_s:>7.3f}  {s.message}  {done.step()}")
+            print(
+                f"{name:<40} {s.relative_error:>9.2e} {s.iterations:>5} {s.wall_s:>7.3f}  {s.message}  {done.step()}"
+            )
     return out
 
 

@@ -49,7 +49,9 @@ def decode(values: np.ndarray, encoding: str = "auto", source: str = "<array>") 
     must be opaque; its alpha is dropped.
     """
     if encoding not in ENCODINGS:
-        raise FitArgumentError(f"unknown target encoding {encoding!r}: expected one of {', '.join(ENCODINGS)}")
+        raise FitArgumentError(
+            f"unknown target encoding {encoding!r}: expected one of {', '.join(ENCODINGS)}"
+        )
     a = np.asarray(values)
     if a.ndim == 2 or (a.ndim == 3 and a.shape[-1] in (1, 2)):
         raise FitError(f"{source}: a single-channel (grey) image; the target must be RGB")
@@ -72,12 +74,16 @@ def decode(values: np.ndarray, encoding: str = "auto", source: str = "<array>") 
     elif a.dtype == np.uint16:
         bits = 16
     else:
-        raise FitError(f"{source}: unsupported pixel type {a.dtype} (8- or 16-bit unsigned, or float)")
+        raise FitError(
+            f"{source}: unsupported pixel type {a.dtype} (8- or 16-bit unsigned, or float)"
+        )
     if encoding == "auto":
         encoding = "hw4" if bits == 8 else "linear"
     if encoding == "hw4":
         if bits != 8:
-            raise FitError(f"{source}: the hw4 encoding is for 8-bit images (intensity >> 4), this one is {bits}-bit")
+            raise FitError(
+                f"{source}: the hw4 encoding is for 8-bit images (intensity >> 4), this one is {bits}-bit"
+            )
         image = (16 * a.astype(np.float64) + 8) / MAX_INTENSITY
     else:
         image = a.astype(np.float64) / (2**bits - 1)
@@ -133,4 +139,6 @@ def as_target(value, encoding: str = "auto") -> Target:
 def check_size(target: Target, width: int, height: int) -> None:
     h, w = target.image.shape[:2]
     if (w, h) != (width, height):
-        raise FitError(f"{target.source}: the target is {w}x{h}, the scene renders {width}x{height}")
+        raise FitError(
+            f"{target.source}: the target is {w}x{h}, the scene renders {width}x{height}"
+        )

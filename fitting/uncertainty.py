@@ -66,7 +66,13 @@ def analyse(problem, q, at_q=None) -> tuple[dict, np.ndarray, np.ndarray]:
         involved |= np.abs(v) > NULL_WEIGHT
         null.append({"singular_value": float(s[i]), "direction": parts})
     for j in np.flatnonzero(dead):
-        null.append({"singular_value": 0.0, "direction": {names[j]: 1.0}, "why": "the image does not depend on it"})
+        null.append(
+            {
+                "singular_value": 0.0,
+                "direction": {names[j]: 1.0},
+                "why": "the image does not depend on it",
+            }
+        )
     dof = m - n
     s2 = float(r @ r) / dof if dof > 0 else float("nan")
     # Covariance on the identifiable subspace: D^-1 V_k diag(1 / s_k^2) V_k^T D^-1.

@@ -18,7 +18,9 @@ import pytest
 # Compiled programs are shared across test processes (the command-line tests, the notebooks'
 # kernels) and test runs through JAX's persistent compilation cache, in the temporary folder
 # rather than the user's own cache (diffgz.cache). A test of the cache itself sets its own.
-os.environ.setdefault("DIFFGZ_CACHE_DIR", str(Path(tempfile.gettempdir()) / f"diffgz-test-cache-{os.getuid()}"))
+os.environ.setdefault(
+    "DIFFGZ_CACHE_DIR", str(Path(tempfile.gettempdir()) / f"diffgz-test-cache-{os.getuid()}")
+)
 from diffgz.cache import enable_compilation_cache  # noqa: E402
 
 enable_compilation_cache()
@@ -39,7 +41,6 @@ def pytest_collection_modifyitems(items):
         return 0 if name in RUN_FIRST else 2 if name in RUN_LAST else 1
 
     items.sort(key=rank)  # stable: the order within each module is kept
-
 
 
 class Course(NamedTuple):
@@ -92,8 +93,17 @@ def triangle_scene():
     return make_triangle_scene
 
 
-def make_triangle_scene(positions, normals=None, *, width=16, height=16, interp="normals",
-                        lights=True, dtype=jnp.float32, ks=0.3):
+def make_triangle_scene(
+    positions,
+    normals=None,
+    *,
+    width=16,
+    height=16,
+    interp="normals",
+    lights=True,
+    dtype=jnp.float32,
+    ks=0.3,
+):
     """A scene of given model-space triangles seen by an orthographic-like camera.
 
     Camera at (0, 0, -1000) looking down +z with a tiny FOV (w = 2 at z = 0), so that

@@ -22,18 +22,26 @@ def _material_loss(scene, mode, target):
     image comes back as aux."""
 
     def loss(kd, ks):
-        image = diffgz.render(eqx.tree_at(lambda s: (s.material.kd, s.material.ks), scene, (kd, ks)), mode)
+        image = diffgz.render(
+            eqx.tree_at(lambda s: (s.material.kd, s.material.ks), scene, (kd, ks)), mode
+        )
         return jnp.mean((image - target) ** 2), image
 
     return jax.jit(jax.value_and_grad(loss, argnums=(0, 1), has_aux=True))
 
 
 def _check_jit_value_and_grad(scene, mode):
-    target = diffgz.render(eqx.tree_at(lambda s: s.material.kd, scene, jnp.full(3, 0.5, scene.dtype)), mode)
-    (value, image), (g_kd, g_ks) = _material_loss(scene, mode, target)(scene.material.kd, scene.material.ks)
+    target = diffgz.render(
+        eqx.tree_at(lambda s: s.material.kd, scene, jnp.full(3, 0.5, scene.dtype)), mode
+    )
+    (value, image), (g_kd, g_ks) = _material_loss(scene, mode, target)(
+        scene.material.kd, scene.material.ks
+    )
     eager = np.asarray(diffgz.render(scene, mode))
     np.testing.assert_array_equal(np.asarray(image), eager)
-    np.testing.assert_allclose(float(value), float(np.mean((eager - np.asarray(target)) ** 2)), rtol=1e-5)
+    np.testing.assert_allclose(
+        float(value), float(np.mean((eager - np.asarray(target)) ** 2)), rtol=1e-5
+    )
     # Kd is 0.7 against a target of 0.5: the loss falls as Kd falls, and Ks moves it too.
     assert np.all(np.asarray(g_kd) > 0) and np.all(np.isfinite(np.asarray(g_ks)))
     return eager
@@ -125,11 +133,13 @@ def test_vmap_and_jacfwd_over_geometry_and_material():
     for mode in ("hard", "soft"):
         batch = jax.jit(jax.vmap(lambda p, m=mode: at(p, m)))(positions)
         for i in range(2):
-            np.testing.assert_allclose(np.asarray(batch[i]), np.asarray(at(positions[i], mode)), atol=1e-6)
+            np.testing.assert_allclose(
+                np.asarray(batch[i]), np.asarray(at(positions[i], mode)), atol=1e-6
+            )
         assert not np.allclose(np.asarray(batch[0]), np.asarray(batch[1]))
-        jac = jax.jacfwd(lambda kd, m=mode: diffgz.render(eqx.tree_at(lambda s: s.material.kd, scene, kd), m))(
-            scene.material.kd
-        )
+        jac = jax.jacfwd(
+            lambda kd, m=mode: diffgz.render(eqx.tree_at(lambda s: s.material.kd, scene, kd), m)
+        )(scene.material.kd)
         assert jac.shape == (48, 48, 3, 3)
         # Channel c of the image depends on Kd[c] only.
         off = np.asarray(jac)[..., [0, 0, 1, 1, 2, 2], [1, 2, 0, 2, 0, 1]]

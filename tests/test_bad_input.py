@@ -34,7 +34,9 @@ def test_asc_truncated_triangle(tmp_path):
 
 def test_asc_truncated_before_next_triangle(tmp_path):
     path = _write(tmp_path, "t.asc", f"triangle\n{VERTEX}\n{VERTEX}\ntriangle\n{VERTEX}\n")
-    with pytest.raises(InputFileError, match=r"t.asc:4: truncated triangle 1: the next triangle's word"):
+    with pytest.raises(
+        InputFileError, match=r"t.asc:4: truncated triangle 1: the next triangle's word"
+    ):
         read_asc(path)
 
 
@@ -59,7 +61,9 @@ def test_asc_empty_file(tmp_path):
 
 def test_asc_extra_numbers(tmp_path):
     path = _write(tmp_path, "t.asc", f"triangle\n{VERTEX}\n{VERTEX}\n{VERTEX} 9\n")
-    with pytest.raises(InputFileError, match=r"t.asc:4: expected a triangle word .* found the number '9'"):
+    with pytest.raises(
+        InputFileError, match=r"t.asc:4: expected a triangle word .* found the number '9'"
+    ):
         read_asc(path)
 
 
@@ -79,7 +83,9 @@ def test_asc_parses_the_course_teapot(course):
 
 
 def _scene(tmp_path, **fields):
-    tri = _write(tmp_path, "tri.asc", f"triangle\n{VERTEX}\n0.5 0.2 0.3 0 0 -1 0 0\n0.1 0.6 0.3 0 0 -1 0 0\n")
+    tri = _write(
+        tmp_path, "tri.asc", f"triangle\n{VERTEX}\n0.5 0.2 0.3 0 0 -1 0 0\n0.1 0.6 0.3 0 0 -1 0 0\n"
+    )
     data = {"width": 32, "height": 32, "mesh": tri.name}
     data.update(fields)
     data = {k: v for k, v in data.items() if v is not None}
@@ -102,10 +108,43 @@ def _scene(tmp_path, **fields):
         ({"lights": [{"direction": [0, 0, -1], "color": [1, 1, 1]}] * 11}, "11 lights: at most 10"),
         ({"matrices": [[[1, 0, 0, 0]] * 4] * 98}, "98 matrices overflow the matrix stack of 100"),
         ({"matrices": [[[1, 0, 0]] * 4]}, r"matrices\[0\]\[0\]: expected a list of 4 numbers"),
-        ({"camera": {"position": [0, 0, -5], "lookat": [0, 0, 0], "worldup": [0, 1, 0]}}, "camera: missing field 'fov'"),
-        ({"camera": {"position": [0, 0, 0], "lookat": [0, 0, 0], "worldup": [0, 1, 0], "fov": 40}}, "lookat equals position"),
-        ({"camera": {"position": [0, 0, -5], "lookat": [0, 0, 0], "worldup": [0, 0, 1], "fov": 40}}, "parallel to the view"),
-        ({"camera": {"position": [0, 0, -5], "lookat": [0, 0, 0], "worldup": [0, 1, 0], "fov": 180}}, r"camera.fov: 180 is outside \(0, 180\)"),
+        (
+            {"camera": {"position": [0, 0, -5], "lookat": [0, 0, 0], "worldup": [0, 1, 0]}},
+            "camera: missing field 'fov'",
+        ),
+        (
+            {
+                "camera": {
+                    "position": [0, 0, 0],
+                    "lookat": [0, 0, 0],
+                    "worldup": [0, 1, 0],
+                    "fov": 40,
+                }
+            },
+            "lookat equals position",
+        ),
+        (
+            {
+                "camera": {
+                    "position": [0, 0, -5],
+                    "lookat": [0, 0, 0],
+                    "worldup": [0, 0, 1],
+                    "fov": 40,
+                }
+            },
+            "parallel to the view",
+        ),
+        (
+            {
+                "camera": {
+                    "position": [0, 0, -5],
+                    "lookat": [0, 0, 0],
+                    "worldup": [0, 1, 0],
+                    "fov": 180,
+                }
+            },
+            r"camera.fov: 180 is outside \(0, 180\)",
+        ),
         ({"interp": "phong"}, "interp: expected one of 'flat', 'color', 'normals', got \"phong\""),
         ({"background": [4096, 0, 0]}, r"background\[0\]: 4096 is outside 0..4095"),
         ({"ambient": [0.3, 0.3]}, "ambient: expected a list of 3 numbers"),
@@ -157,10 +196,12 @@ def test_cli_unreadable_scene(tmp_path, capsys):
 def test_cli_bad_scene_field(tmp_path, capsys):
     path = _scene(tmp_path, interp="gouraud")
     assert main(["render", str(path), "-o", str(tmp_path / "o.ppm")]) == 1
-    assert 'interp: expected one of' in _one_line_error(capsys)
+    assert "interp: expected one of" in _one_line_error(capsys)
 
 
-@pytest.mark.skipif(os.geteuid() == 0, reason="root can write anywhere; covered by the missing-folder case")
+@pytest.mark.skipif(
+    os.geteuid() == 0, reason="root can write anywhere; covered by the missing-folder case"
+)
 def test_cli_unwritable_output_permission(tmp_path, capsys):
     locked = tmp_path / "locked"
     locked.mkdir(mode=0o500)
@@ -216,5 +257,7 @@ def test_version(module):
     import subprocess
     import sys
 
-    p = subprocess.run([sys.executable, "-m", module, "--version"], capture_output=True, text=True, timeout=120)
+    p = subprocess.run(
+        [sys.executable, "-m", module, "--version"], capture_output=True, text=True, timeout=120
+    )
     assert p.returncode == 0 and "0.1.0" in p.stdout, p.stdout + p.stderr

@@ -82,10 +82,16 @@ def test_soft_image_is_continuous_where_the_kept_candidates_change(K):
         # The repeated triangle's vertex depth, its x, and a random direction.
         for v in (unit(screen.shape, (LAYERS - 1, 0, 2)), unit(screen.shape, (LAYERS - 1, 2, 0)),
                   unit(screen.shape, seed=1)):  # fmt: skip
-            change = {h: abs(float(loss(screen + h * v)[0] - loss(screen - h * v)[0])) for h in (1e-4, 1e-6, 1e-8)}
+            change = {
+                h: abs(float(loss(screen + h * v)[0] - loss(screen - h * v)[0]))
+                for h in (1e-4, 1e-6, 1e-8)
+            }
             assert change[1e-4] > 0
             # Continuous: O(h) (or less at a smooth point); a jump would stay the same size.
-            assert change[1e-6] <= 0.03 * change[1e-4] and change[1e-8] <= 0.03 * change[1e-6], (K, change)
+            assert change[1e-6] <= 0.03 * change[1e-4] and change[1e-8] <= 0.03 * change[1e-6], (
+                K,
+                change,
+            )
 
 
 @pytest.mark.slow
@@ -102,8 +108,9 @@ def test_soft_gradient_matches_central_differences_on_crossing_layers(K):
             exact = float(jnp.sum(grad * v))
             for h, tol in STEPS:
                 fd = float(loss(screen + h * v)[0] - loss(screen - h * v)[0]) / (2 * h)
-                assert abs(fd - exact) <= tol * max(abs(exact), 1e-3 * float(jnp.linalg.norm(grad))), (
-                    f"K={K}, h={h}: central difference {fd:.8g}, autodiff {exact:.8g}")
+                assert abs(fd - exact) <= tol * max(
+                    abs(exact), 1e-3 * float(jnp.linalg.norm(grad))
+                ), f"K={K}, h={h}: central difference {fd:.8g}, autodiff {exact:.8g}"
 
 
 def _lit(N, L, sign_width=None, ks=0.5, spec=8.0):
@@ -225,7 +232,9 @@ def test_smoothed_sign_rule_is_the_rule_away_from_its_boundaries():
     on_boundaries = jnp.asarray([[1.0, 0.0, 0.0], [0.0, 0.8, 0.6]])  # N.E = 0; N.L = 0
     ambient_only = np.asarray(_lit(on_boundaries, L, w))
     np.testing.assert_allclose(ambient_only, 0.1, rtol=1e-6)
-    grad = jax.grad(lambda n, w: jnp.sum(_lit(n, L, w)), argnums=(0, 1))(on_boundaries, jnp.float32(w))
+    grad = jax.grad(lambda n, w: jnp.sum(_lit(n, L, w)), argnums=(0, 1))(
+        on_boundaries, jnp.float32(w)
+    )
     assert all(np.all(np.isfinite(np.asarray(g))) for g in grad)
 
 
@@ -233,5 +242,7 @@ def test_smoothed_sign_rule_is_the_rule_away_from_its_boundaries():
 def test_soft_fragments_carry_the_sign_width_in_gammas():
     scene = default_scene()
     soft = diffgz.rasterize(scene, "soft", gamma=0.02)
-    assert soft.sign_width is not None and float(soft.sign_width) == pytest.approx(0.02 * SIGN_WIDTH)
+    assert soft.sign_width is not None and float(soft.sign_width) == pytest.approx(
+        0.02 * SIGN_WIDTH
+    )
     assert diffgz.rasterize(scene).sign_width is None  # hard: the rule as it is

@@ -106,6 +106,7 @@ def test_the_lookat_plane_is_the_images_right_and_up(scene):
         _, right, up = plane_frame(camera, xp)
         np.testing.assert_allclose(np.asarray(right), R[0], atol=1e-6)
         np.testing.assert_allclose(np.asarray(up), R[1], atol=1e-6)
+
     def with_up(up):
         return types.SimpleNamespace(**{**vars(camera), "worldup": up})
 

@@ -63,7 +63,9 @@ def test_reference_material_fit(reference):
     every = build_problem(scene, target, "ka,kd,ks,spec", REFERENCE_INIT, mask="all")
     r_all = np.asarray(every.residual(result.q, every.data)).reshape(scene.height, scene.width, 3)
     np.testing.assert_allclose(r_all[background], -8 / 4095, atol=1e-6)
-    r_fg = np.asarray(problem.residual(result.q, problem.data)).reshape(scene.height, scene.width, 3)
+    r_fg = np.asarray(problem.residual(result.q, problem.data)).reshape(
+        scene.height, scene.width, 3
+    )
     assert np.all(r_fg[background] == 0) and problem.n_residuals == 3 * int(np.sum(~background))
 
 
@@ -87,7 +89,9 @@ def test_bin_centres_beat_the_naive_reading(reference):
     fits = {enc: solve(build_problem(scene, target, "ka,kd", "ka=0.3,kd=0.3", encoding=enc), "lm", uncertainty=False)
             for enc in ("hw4", "linear")}  # fmt: skip
     err = {e: np.abs(np.asarray(r.params["material"]["kd"]) - 0.7).max() for e, r in fits.items()}
-    ka_err = {e: np.abs(np.asarray(r.params["material"]["ka"]) - 0.1).max() for e, r in fits.items()}
+    ka_err = {
+        e: np.abs(np.asarray(r.params["material"]["ka"]) - 0.1).max() for e, r in fits.items()
+    }
     assert err["hw4"] < 0.0005 < 0.002 < err["linear"]
     assert ka_err["hw4"] < 0.001 < 0.004 < ka_err["linear"]
 
@@ -102,7 +106,9 @@ def small_teapot(course):
 def test_noiseless_synthetic_recovery_with_the_gauge_fixed(small_teapot):
     scene = small_teapot
     target = synthetic_target(scene)
-    problem = build_problem(scene, target, "kd,ks,spec,lights", "kd=0.4,ks=0.5,spec=10,lights=0.5", gauge="fix")
+    problem = build_problem(
+        scene, target, "kd,ks,spec,lights", "kd=0.4,ks=0.5,spec=10,lights=0.5", gauge="fix"
+    )
     assert problem.spec.held == ("light0",) and "light0" not in problem.spec.names
     truth = problem.spec.q_of_scene(scene)
     result = solve(problem, "lm", truth=truth)
@@ -114,7 +120,9 @@ def test_noiseless_synthetic_recovery_with_the_gauge_fixed(small_teapot):
 def test_noisy_errors_lie_within_three_standard_errors(small_teapot):
     scene = small_teapot
     target = synthetic_target(scene, noise=1 / 255, seed=0)
-    problem = build_problem(scene, target, "kd,ks,spec,lights", "kd=0.4,ks=0.5,spec=10,lights=0.5", gauge="fix")
+    problem = build_problem(
+        scene, target, "kd,ks,spec,lights", "kd=0.4,ks=0.5,spec=10,lights=0.5", gauge="fix"
+    )
     truth = problem.spec.q_of_scene(scene)
     # (steps in u scaled unevenly: the same optimum, and J back in q without the scale)
     result = solve(problem, "lm", scale=np.linspace(0.5, 2.0, problem.spec.size))
@@ -128,7 +136,9 @@ def test_noisy_errors_lie_within_three_standard_errors(small_teapot):
     # the same standard errors as the residual's own jacfwd at q gives.
     report, se_jacfwd, meaningful_jacfwd = analyse(problem, q)
     np.testing.assert_allclose(se, se_jacfwd, rtol=1e-4)
-    assert (meaningful == meaningful_jacfwd).all() and report["rank"] == result.identifiability["rank"]
+    assert (meaningful == meaningful_jacfwd).all() and report["rank"] == result.identifiability[
+        "rank"
+    ]
 
 
 @pytest.mark.slow
@@ -137,7 +147,9 @@ def test_gauge_ambiguous_request_is_refused_or_reported():
 
     scene = default_scene(48, 48)
     target = synthetic_target(scene)
-    with pytest.raises(FitError, match="kd, ks and every light colour are not identifiable together.*--gauge fix"):
+    with pytest.raises(
+        FitError, match="kd, ks and every light colour are not identifiable together.*--gauge fix"
+    ):
         build_problem(scene, target, "kd,ks,lights")
     with pytest.raises(FitError, match="ka and ambient"):
         build_problem(scene, target, "ka,ambient")
@@ -156,7 +168,9 @@ def test_gauge_ambiguous_request_is_refused_or_reported():
     assert not ident["identifiable"] and ident["rank"] <= ident["n_params"] - 1
     directions = [set(d["direction"]) for d in ident["null_directions"]]
     assert any({"kd[r]", "light0[r]"} <= d for d in directions)
-    assert result.stderr["material"]["kd"][0] is None and result.meaningful["material"]["kd"] is False
+    assert (
+        result.stderr["material"]["kd"][0] is None and result.meaningful["material"]["kd"] is False
+    )
 
 
 @pytest.mark.slow
@@ -166,7 +180,9 @@ def test_several_targets_share_the_parameters():
     relit = eqx.tree_at(lambda s: s.lights.color, scene, scene.lights.color[::-1])
     targets = [synthetic_target(scene), synthetic_target(relit)]
     problem = build_problem([scene, relit], targets, "kd,ks,spec", "kd=0.3,ks=0.6,spec=8")
-    covered = int(np.sum(np.asarray(diffgz.rasterize(scene).background) < 1))  # the default mask: foreground
+    covered = int(
+        np.sum(np.asarray(diffgz.rasterize(scene).background) < 1)
+    )  # the default mask: foreground
     assert 0 < covered < 48 * 48 and problem.n_residuals == 2 * covered * 3
     result = solve(problem, "lm", truth=problem.spec.q_of_scene(scene))
     assert result.history[-1]["param_error"] < 1e-4
@@ -178,7 +194,13 @@ def test_every_solver_recovers_the_material(solver):
     scene = default_scene(48, 48)
     problem = build_problem(scene, synthetic_target(scene), "kd,ks,spec", "kd=0.5,ks=0.5,spec=20")
     truth = problem.spec.q_of_scene(scene)
-    result = solve(problem, solver, truth=truth, uncertainty=False, max_steps=3000 if solver == "adam" else None)
+    result = solve(
+        problem,
+        solver,
+        truth=truth,
+        uncertainty=False,
+        max_steps=3000 if solver == "adam" else None,
+    )
     assert result.history[-1]["param_error"] < (2e-3 if solver == "adam" else 1e-4)
     assert all(np.isfinite(e["loss"]) for e in result.history)
     times = [e["time_s"] for e in result.history]
@@ -193,10 +215,14 @@ def test_soft_mode_fits_the_field_of_view():
         build_problem(scene, synthetic_target(scene), "fov")
     target = synthetic_target(scene, mode="soft", sigma=1.0, gamma=0.01)
     fov = float(scene.camera.fov)
-    problem = build_problem(scene, target, "fov,kd", {"fov": fov + 3, "kd": 0.5}, mode="soft", sigma=1.0)
+    problem = build_problem(
+        scene, target, "fov,kd", {"fov": fov + 3, "kd": 0.5}, mode="soft", sigma=1.0
+    )
     result = solve(problem, "lm")
     assert abs(result.params["camera"]["fov"] - fov) < 0.01
-    np.testing.assert_allclose(result.params["material"]["kd"], np.asarray(scene.material.kd), atol=1e-3)
+    np.testing.assert_allclose(
+        result.params["material"]["kd"], np.asarray(scene.material.kd), atol=1e-3
+    )
 
 
 @pytest.mark.slow
@@ -245,15 +271,27 @@ def test_target_checks(tmp_path):
     image = np.asarray(diffgz.render(scene))
     values = np.round(image * 65535).astype(np.uint16)
     with open(tmp_path / "t16.png", "wb") as f:
-        png.Writer(32, 32, greyscale=False, bitdepth=16).write(f, values.reshape(32, 32 * 3).tolist())
-    np.testing.assert_array_equal(fitting.targets.read_target(tmp_path / "t16.png").image, values / 65535)
+        png.Writer(32, 32, greyscale=False, bitdepth=16).write(
+            f, values.reshape(32, 32 * 3).tolist()
+        )
+    np.testing.assert_array_equal(
+        fitting.targets.read_target(tmp_path / "t16.png").image, values / 65535
+    )
     problem = build_problem(scene, tmp_path / "t16.png", "kd", "kd=0.3")
     assert problem.encodings == ("linear",)
-    np.testing.assert_allclose(solve(problem, "lm", uncertainty=False).params["material"]["kd"], 0.7, atol=1e-4)
+    np.testing.assert_allclose(
+        solve(problem, "lm", uncertainty=False).params["material"]["kd"], 0.7, atol=1e-4
+    )
 
 
 def run_cli(*args, cwd=None):
-    return subprocess.run([sys.executable, "-m", "fitting", *args], capture_output=True, text=True, cwd=cwd or ROOT, timeout=600)
+    return subprocess.run(
+        [sys.executable, "-m", "fitting", *args],
+        capture_output=True,
+        text=True,
+        cwd=cwd or ROOT,
+        timeout=600,
+    )
 
 
 @pytest.mark.slow
@@ -265,11 +303,23 @@ def test_cli_fit_writes_the_result(tmp_path, course):
     assert p.returncode == 0, p.stderr
     assert "iter    1" in p.stderr and "std error" in p.stdout
     record = json.loads(out.read_text())
-    for key in ("params", "stderr", "loss", "iterations", "converged", "compile_s", "wall_s", "identifiability", "history"):
+    for key in (
+        "params",
+        "stderr",
+        "loss",
+        "iterations",
+        "converged",
+        "compile_s",
+        "wall_s",
+        "identifiability",
+        "history",
+    ):
         assert key in record
     np.testing.assert_allclose(record["params"]["material"]["kd"], 0.7, atol=0.005)
     assert len(record["stderr"]["material"]["kd"]) == 3 and record["converged"] is True
-    assert record["history"][0]["iter"] == 0 and {"iter", "time_s", "loss"} <= set(record["history"][-1])
+    assert record["history"][0]["iter"] == 0 and {"iter", "time_s", "loss"} <= set(
+        record["history"][-1]
+    )
     import imageio.v3 as iio
 
     fitted = iio.imread(tmp_path / "result.render.png")
@@ -286,7 +336,11 @@ def test_cli_fit_writes_the_result(tmp_path, course):
     [
         (["--fit", "kd,shininess"], "unknown parameter 'shininess'", 2),  # a bad argument value
         (["--init", "kd=2"], "--init kd=2 is outside its range", 2),
-        (["--target", "{tmp}/small.ppm"], "the target is 8x8, the scene renders 256x256", 1),  # bad input
+        (
+            ["--target", "{tmp}/small.ppm"],
+            "the target is 8x8, the scene renders 256x256",
+            1,
+        ),  # bad input
         (["--target", "{tmp}/nothing.ppm"], "nothing.ppm: cannot read image", 1),
         (["--fit", "kd,ks,lights"], "not identifiable together", 2),
     ],
@@ -296,7 +350,9 @@ def test_cli_bad_input_is_one_line(tmp_path, args, message, status, course):
     args = [a.format(tmp=tmp_path) for a in args]
     if "--target" not in args:
         args += ["--target", str(course.hw4 / "pot4.cam.p.ppm")]
-    p = run_cli("fit", str(course.scenes / "pot4.cam.p.json"), *args, "--out", str(tmp_path / "r.json"))
+    p = run_cli(
+        "fit", str(course.scenes / "pot4.cam.p.json"), *args, "--out", str(tmp_path / "r.json")
+    )
     assert p.returncode == status, p.stdout + p.stderr
     lines = p.stderr.strip().splitlines()
     assert len(lines) == 1 and message in lines[0] and lines[0].startswith("fitting: error:")
@@ -379,12 +435,16 @@ def test_noise_floor_and_the_bound_check(reference):
     assert float_problem.noise_floor is None
     spec = problem.spec
     q = np.array([1.0, 0.5, 1e-5])
-    message = _pushing_out(spec, q, np.array([-1.0, -1.0, 1.0]))  # at 1 falling upwards, at 0 downwards
+    message = _pushing_out(
+        spec, q, np.array([-1.0, -1.0, 1.0])
+    )  # at 1 falling upwards, at 0 downwards
     assert "kd[r] = 1" in message and "kd[b] = 1e-05" in message and "kd[g]" not in message
     assert "falls outwards" in message and "inwards" not in message
     message = _pushing_out(spec, q, np.array([1.0, -1.0, -1.0]))  # the data pull both inwards
     assert "fit is stuck" in message and "outwards" not in message and "kd[g]" not in message
-    assert _pushing_out(spec, np.array([0.9, 0.5, 0.2]), np.array([-1.0, 1.0, 1.0])) is None  # none at an edge
+    assert (
+        _pushing_out(spec, np.array([0.9, 0.5, 0.2]), np.array([-1.0, 1.0, 1.0])) is None
+    )  # none at an edge
 
 
 def test_start_points_cover_the_ranges(reference):
@@ -409,9 +469,16 @@ def test_cli_wrong_fit_exits_3_and_multistart_finds_the_answer(tmp_path, course)
     common = [str(scene_file), "--target", str(target), "--fit", "kd", "--quiet"]
     p = run_cli("fit", *common, "--init", "kd=0.01", "--out", str(tmp_path / "a.json"))
     assert p.returncode == 3, p.stdout + p.stderr
-    assert "NOT CONVERGED" in p.stderr and "kd[r] = 1, kd[g] = 1, kd[b] = 1 at the edge of the range" in p.stderr
+    assert (
+        "NOT CONVERGED" in p.stderr
+        and "kd[r] = 1, kd[g] = 1, kd[b] = 1 at the edge of the range" in p.stderr
+    )
     assert json.loads((tmp_path / "a.json").read_text())["converged"] is False
-    p = run_cli("fit", *common, "--init", "kd=0.01", "--starts", "4", "--out", str(tmp_path / "b.json"))
+    p = run_cli(
+        "fit", *common, "--init", "kd=0.01", "--starts", "4", "--out", str(tmp_path / "b.json")
+    )
     assert p.returncode == 0, p.stdout + p.stderr
     assert p.stdout.count("  start ") == 4 and "<- best" in p.stdout
-    np.testing.assert_allclose(json.loads((tmp_path / "b.json").read_text())["params"]["material"]["kd"], 0.7, atol=0.005)
+    np.testing.assert_allclose(
+        json.loads((tmp_path / "b.json").read_text())["params"]["material"]["kd"], 0.7, atol=0.005
+    )

@@ -84,14 +84,24 @@ def check(scene, sigma, gamma):
     """(all finite, per-mode details) for the image and the gradient in every float leaf."""
     out = {}
     for mode in ("hard", "soft"):
-        (_, image), grads = eqx.filter_value_and_grad(_loss, has_aux=True)(scene, mode, sigma, gamma)
+        (_, image), grads = eqx.filter_value_and_grad(_loss, has_aux=True)(
+            scene, mode, sigma, gamma
+        )
         leaves = [g for g in jax.tree_util.tree_leaves(grads) if eqx.is_inexact_array(g)]
-        out[mode] = (jnp.all(jnp.isfinite(image)), jnp.all(jnp.stack([jnp.all(jnp.isfinite(g)) for g in leaves])))
+        out[mode] = (
+            jnp.all(jnp.isfinite(image)),
+            jnp.all(jnp.stack([jnp.all(jnp.isfinite(g)) for g in leaves])),
+        )
     return out
 
 
 @pytest.mark.slow
-@settings(max_examples=EXAMPLES, deadline=None, print_blob=True, suppress_health_check=[HealthCheck.too_slow])
+@settings(
+    max_examples=EXAMPLES,
+    deadline=None,
+    print_blob=True,
+    suppress_health_check=[HealthCheck.too_slow],
+)
 @given(
     seed=st.integers(0, 2**32 - 1),
     degenerate=st.sampled_from(["none", "collinear", "coincident", "sliver", "z-fighting", "huge"]),
@@ -103,7 +113,9 @@ def check(scene, sigma, gamma):
     log_sigma=st.floats(-4, 1),
     log_gamma=st.floats(-6, 0),
 )
-def test_no_nan_or_inf_anywhere(seed, degenerate, zero_normal, zero_light, spec, fov, distance, log_sigma, log_gamma):
+def test_no_nan_or_inf_anywhere(
+    seed, degenerate, zero_normal, zero_light, spec, fov, distance, log_sigma, log_gamma
+):
     note(f"seed {seed}: fuzz_scene({seed}, {degenerate!r}, {zero_normal}, {zero_light}, {spec}, {fov}, {distance}); "
          f"sigma 10^{log_sigma}, gamma 10^{log_gamma}")  # fmt: skip
     scene = fuzz_scene(seed, degenerate, zero_normal, zero_light, spec, fov, distance)

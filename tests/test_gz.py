@@ -14,7 +14,12 @@ from diffgz.errors import GzError
 @pytest.mark.parametrize("interp,scene", [("normals", "pot4.cam.p"), ("color", "pot4.cam.g")])
 def test_application4_replay_equals_cli_byte_for_byte(interp, scene, tmp_path, course):
     app_out, cli_out = tmp_path / "output.ppm", tmp_path / "cli.ppm"
-    assert application4.main(["--asc", str(course.hw4 / "pot4.asc"), "-o", str(app_out), "--interp", interp]) == 0
+    assert (
+        application4.main(
+            ["--asc", str(course.hw4 / "pot4.asc"), "-o", str(app_out), "--interp", interp]
+        )
+        == 0
+    )
     assert cli_main(["render", str(course.scenes / f"{scene}.json"), "-o", str(cli_out)]) == 0
     assert app_out.read_bytes() == cli_out.read_bytes()
 

@@ -26,14 +26,27 @@ def test_looped_occlusion_matches_unrolled():
         z = rng.uniform(0, 1, (K, 5, 7))
         z[5] = z[4]
         D, z, gamma = jnp.asarray(D), jnp.asarray(z), jnp.asarray(0.05)
-        unrolled, looped = coverage._occlusion_unrolled(D, z, gamma), coverage._occlusion_looped(D, z, gamma)
+        unrolled, looped = (
+            coverage._occlusion_unrolled(D, z, gamma),
+            coverage._occlusion_looped(D, z, gamma),
+        )
         assert unrolled.shape == looped.shape == (K, 5, 7)
         np.testing.assert_allclose(looped, unrolled, rtol=1e-14, atol=1e-15)
         for occlusion in (coverage._occlusion_unrolled, coverage._occlusion_looped):
-            assert float(jnp.max(jnp.abs(occlusion(D, z, gamma)[4] - occlusion(D, z, gamma)[5]) - jnp.abs(D[4] - D[5]))) <= 1e-12
+            assert (
+                float(
+                    jnp.max(
+                        jnp.abs(occlusion(D, z, gamma)[4] - occlusion(D, z, gamma)[5])
+                        - jnp.abs(D[4] - D[5])
+                    )
+                )
+                <= 1e-12
+            )
 
         def weigh(occlusion):
-            return jax.grad(lambda D, z: jnp.sum(jnp.sin(occlusion(D, z, gamma))), argnums=(0, 1))(D, z)
+            return jax.grad(lambda D, z: jnp.sum(jnp.sin(occlusion(D, z, gamma))), argnums=(0, 1))(
+                D, z
+            )
 
         for a, b in zip(weigh(coverage._occlusion_looped), weigh(coverage._occlusion_unrolled)):
             np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-13)
@@ -49,10 +62,14 @@ def test_large_K_gives_the_untruncated_image_and_gradient():
         s = eqx.tree_at(lambda q: q.material.kd, scene, kd)
         return jnp.sum(diffgz.render(s, "soft", sigma=0.25, K=K) ** 2)
 
-    counts = {K: int(diffgz.rasterize(scene, "soft", sigma=0.25, K=K).truncated) for K in (8, 16, 40)}
+    counts = {
+        K: int(diffgz.rasterize(scene, "soft", sigma=0.25, K=K).truncated) for K in (8, 16, 40)
+    }
     assert counts[8] > 0 and counts[16] == counts[40] == 0, counts
     kd = scene.material.kd
-    (v16, g16), (v40, g40) = (jax.jit(jax.value_and_grad(loss), static_argnums=1)(kd, K) for K in (16, 40))
+    (v16, g16), (v40, g40) = (
+        jax.jit(jax.value_and_grad(loss), static_argnums=1)(kd, K) for K in (16, 40)
+    )
     np.testing.assert_allclose(v40, v16, rtol=1e-6)
     np.testing.assert_allclose(g40, g16, rtol=1e-5)
     image = diffgz.render(scene, "soft", sigma=0.25, K=40)
@@ -80,7 +97,9 @@ def test_compose_over_many_candidates_adds_in_order():
         return compose(colors, fragments, background)
 
     expected = np.asarray(bg_weight, np.float64)[..., None] * np.asarray(background, np.float64)
-    expected = expected + np.einsum("hwk,hwkc->hwc", np.asarray(weight, np.float64), np.asarray(colors, np.float64))
+    expected = expected + np.einsum(
+        "hwk,hwkc->hwc", np.asarray(weight, np.float64), np.asarray(colors, np.float64)
+    )
     np.testing.assert_allclose(image(weight, colors), expected, rtol=1e-6)
     probe = jnp.asarray(rng.normal(size=(H, W, 3)), jnp.float32)
     dw, dc = jax.grad(lambda w, c: jnp.sum(probe * image(w, c)), argnums=(0, 1))(weight, colors)

@@ -17,7 +17,9 @@ from diffgz.presets import application4_scene, default_scene, torus
 from diffgz.pipeline import screen_space
 from diffgz.scene import Mesh
 
-pytestmark = pytest.mark.skipif(not kernel.available, reason="Numba not installed (or DIFFGZ_KERNEL=jax)")
+pytestmark = pytest.mark.skipif(
+    not kernel.available, reason="Numba not installed (or DIFFGZ_KERNEL=jax)"
+)
 
 
 _PAIRS = {}
@@ -61,7 +63,11 @@ def random_screen(seed, T, W, H, dtype=np.float32):
     centre = np.array([W / 2, H / 2, 0.5], dtype)
     for k in range(6):  # a fan around the image centre: every spoke a shared edge
         a, b = 2 * np.pi * k / 6, 2 * np.pi * (k + 1) / 6
-        screen[k] = [centre, centre + [6 * np.cos(a), 6 * np.sin(a), 0.1], centre + [6 * np.cos(b), 6 * np.sin(b), 0.1]]
+        screen[k] = [
+            centre,
+            centre + [6 * np.cos(a), 6 * np.sin(a), 0.1],
+            centre + [6 * np.cos(b), 6 * np.sin(b), 0.1],
+        ]
     return jnp.asarray(screen), jnp.ones(T, bool)
 
 
@@ -90,7 +96,9 @@ def test_zbuffer_matches_pure_jax_on_extreme_triangles():
     in_front[8] = False
     screen[3:8, :, 2] = 0.05  # in front of the others, the sliver nearer still
     screen[6, :, 2] = 0.01
-    got, want = both_paths(hard_winners, jnp.asarray(screen), jnp.asarray(in_front), 23, 17, static=(2, 3))
+    got, want = both_paths(
+        hard_winners, jnp.asarray(screen), jnp.asarray(in_front), 23, 17, static=(2, 3)
+    )
     np.testing.assert_array_equal(got, want)
     drawn = set(np.unique(np.asarray(want)).tolist())
     assert {3, 6} <= drawn  # the huge triangle and the sliver

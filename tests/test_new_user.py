@@ -55,11 +55,15 @@ def test_a_second_process_reads_the_first_ones_programs(tmp_path):
     first = json.loads(_python(_CACHED_RENDER, DIFFGZ_CACHE_DIR=str(tmp_path)).splitlines()[-1])
     written = sorted(p.name for p in tmp_path.iterdir())
     assert first["dir"] == str(tmp_path) and first["hits"] == 0 and first["misses"] >= 1
-    assert any(name.startswith("jit__render") for name in written), written  # the kernel's program too
+    assert any(name.startswith("jit__render") for name in written), (
+        written
+    )  # the kernel's program too
     second = json.loads(_python(_CACHED_RENDER, DIFFGZ_CACHE_DIR=str(tmp_path)).splitlines()[-1])
     assert second["hits"] == len(written) and second["misses"] == 0
     assert second["sum"] == first["sum"]
-    off = json.loads(_python(_CACHED_RENDER, DIFFGZ_CACHE_DIR=str(tmp_path), DIFFGZ_CACHE="0").splitlines()[-1])
+    off = json.loads(
+        _python(_CACHED_RENDER, DIFFGZ_CACHE_DIR=str(tmp_path), DIFFGZ_CACHE="0").splitlines()[-1]
+    )
     assert off["dir"] == "None" and off["hits"] == 0
 
 
@@ -99,13 +103,14 @@ def test_programs_are_read_back_without_tracing(tmp_path, monkeypatch):
         return jax.pure_callback(lambda a: a, jax.ShapeDtypeStruct((), jnp.float32), s.fov)
 
     for _ in range(2):  # tried once, then noted as not exportable: fn itself, without a try
-        assert float(programs.run("callback", unexportable, scene.camera)) == float(scene.camera.fov)
+        assert float(programs.run("callback", unexportable, scene.camera)) == float(
+            scene.camera.fov
+        )
     assert traced[3:] == ["callback"] * 3
     traced[3:] = []
     monkeypatch.setitem(cache._state, "dir", None)  # the cache off: fn itself, every time
     np.testing.assert_array_equal(np.asarray(programs.run("test", fn, scene)), want)
     assert traced == [24, 24, 16, 24]
-
 
 
 @pytest.mark.slow
@@ -144,7 +149,6 @@ def test_a_fits_programs_are_read_back_without_tracing(tmp_path, monkeypatch):
     np.testing.assert_array_equal(second.q_stderr, first.q_stderr)
 
 
-
 @pytest.mark.slow
 @pytest.mark.parametrize("mode", ["hard", "soft"])
 def test_kept_compact_raster_is_the_compact_raster(mode, tmp_path, monkeypatch):
@@ -176,9 +180,15 @@ def test_obj_with_normals_per_corner_and_polygons(tmp_path):
                     "vn 1 0 0\nvn 0 1 0\nvt 0 0\nf 1/1/1 2/1/2 3/1/1 4/1/2\nf -1//2 1//1 2//1\n")  # fmt: skip
     mesh = load_mesh(path)
     assert not mesh.computed_normals and mesh.positions.shape == (3, 3, 3)
-    np.testing.assert_array_equal(mesh.positions[:2], QUAD[[[0, 1, 2], [0, 2, 3]]])  # a fan from corner 1
-    np.testing.assert_array_equal(mesh.normals[0], [[1, 0, 0], [0, 1, 0], [1, 0, 0]])  # the file's, as given
-    np.testing.assert_array_equal(mesh.positions[2], [[0, 0, 1], [0, 0, 0], [1, 0, 0]])  # -1: the last vertex
+    np.testing.assert_array_equal(
+        mesh.positions[:2], QUAD[[[0, 1, 2], [0, 2, 3]]]
+    )  # a fan from corner 1
+    np.testing.assert_array_equal(
+        mesh.normals[0], [[1, 0, 0], [0, 1, 0], [1, 0, 0]]
+    )  # the file's, as given
+    np.testing.assert_array_equal(
+        mesh.positions[2], [[0, 0, 1], [0, 0, 0], [1, 0, 0]]
+    )  # -1: the last vertex
 
 
 def test_obj_without_normals_gets_area_weighted_ones(tmp_path):
@@ -214,7 +224,9 @@ def _ply_header(fmt, n_vertices, n_faces, normals):
 def test_ply_ascii_with_normals_and_binary_without(tmp_path):
     normals = np.array([[0.0, 0, 1], [0, 0.6, 0.8], [0, 0, 1], [0.6, 0, 0.8]])
     rows = "\n".join(" ".join(f"{x:g}" for x in (*p, *n)) for p, n in zip(QUAD, normals))
-    (tmp_path / "a.ply").write_bytes(_ply_header("ascii", 4, 1, True) + f"{rows}\n4 0 1 2 3\n".encode())
+    (tmp_path / "a.ply").write_bytes(
+        _ply_header("ascii", 4, 1, True) + f"{rows}\n4 0 1 2 3\n".encode()
+    )
     a = load_mesh(tmp_path / "a.ply")
     assert not a.computed_normals and a.positions.shape == (2, 3, 3)
     np.testing.assert_allclose(a.normals[1], normals[[0, 2, 3]], atol=1e-7)
@@ -225,7 +237,9 @@ def test_ply_ascii_with_normals_and_binary_without(tmp_path):
     b = load_mesh(tmp_path / "b.ply")
     assert b.computed_normals and b.positions.shape == (3, 3, 3)
     np.testing.assert_allclose(b.positions[2], QUAD[[0, 2, 3]])
-    np.testing.assert_allclose(b.normals.reshape(-1, 3), np.broadcast_to([0.0, 0, 1], (9, 3)), atol=1e-12)
+    np.testing.assert_allclose(
+        b.normals.reshape(-1, 3), np.broadcast_to([0.0, 0, 1], (9, 3)), atol=1e-12
+    )
     (tmp_path / "c.ply").write_bytes(_ply_header("binary_little_endian", 4, 1, False)[:-12])
     with pytest.raises(InputFileError, match="not a PLY file"):
         load_mesh(tmp_path / "c.ply")
@@ -252,7 +266,9 @@ def test_mesh_from_arrays_and_a_scene_file_naming_an_obj(tmp_path):
     (tmp_path / "ball.json").write_text(json.dumps(scene_to_dict(scene, "ball.obj")))
     with pytest.warns(UserWarning, match="area-weighted"):
         loaded = diffgz.load_scene(tmp_path / "ball.json")
-    np.testing.assert_array_equal(np.asarray(diffgz.render(loaded)), np.asarray(diffgz.render(scene)))
+    np.testing.assert_array_equal(
+        np.asarray(diffgz.render(loaded)), np.asarray(diffgz.render(scene))
+    )
 
 
 @pytest.fixture(scope="module")
@@ -285,7 +301,9 @@ def test_result_scene_json_renders_the_fit(small_fit):
     for name in ("kd", "ks"):
         np.testing.assert_allclose(np.asarray(getattr(fitted.material, name)), record["params"]["material"][name],
                                    rtol=1e-6)  # fmt: skip
-    np.testing.assert_array_equal(np.asarray(fitted.material.ka), np.asarray(scene.material.ka))  # not fitted
+    np.testing.assert_array_equal(
+        np.asarray(fitted.material.ka), np.asarray(scene.material.ka)
+    )  # not fitted
     import imageio.v3 as iio
 
     again = np.asarray(diffgz.display(diffgz.render(fitted))) >> 4  # the PNG's 8 bits
@@ -298,7 +316,9 @@ def test_history_entries_are_named_and_times_add_up(small_fit):
     first, last = record["history"][0], record["history"][-1]
     assert set(first["params"]["material"]) == {"kd", "ks"}
     np.testing.assert_allclose(first["params"]["material"]["kd"], [0.3] * 3, rtol=1e-6)
-    np.testing.assert_allclose(last["params"]["material"]["kd"], record["params"]["material"]["kd"], rtol=1e-6)
+    np.testing.assert_allclose(
+        last["params"]["material"]["kd"], record["params"]["material"]["kd"], rtol=1e-6
+    )
     assert [e["iter"] for e in record["history"]] == list(range(len(record["history"])))
     assert record["analysis_s"] > 0
 
@@ -407,7 +427,9 @@ def test_the_gauge_message_names_only_the_terms_the_scene_has():
     scene = sphere_scene(4, 8, width=8, height=8)
     matte = scene.replace(material=scene.material.__class__(scene.material.ka, scene.material.kd,
                                                             jnp.zeros(3), scene.material.spec))  # fmt: skip
-    with pytest.raises(FitError, match=r"per channel, kd \* a with every light colour") as matte_error:
+    with pytest.raises(
+        FitError, match=r"per channel, kd \* a with every light colour"
+    ) as matte_error:
         build_problem(matte, synthetic_target(matte), "kd,lights")
     assert "ks" not in str(matte_error.value)
     with pytest.raises(FitError, match=r"\(kd, ks\) \* a"):
@@ -421,11 +443,19 @@ def test_make_scene_fills_in_a_scene_files_defaults_and_checks_its_input(tmp_pat
     positions, normals = uv_sphere(4, 8)
     mesh = diffgz.Mesh(jnp.asarray(positions, jnp.float32), jnp.asarray(normals, jnp.float32))
     asc = tmp_path / "ball.asc"
-    asc.write_text("".join("triangle\n" + "".join(" ".join(f"{v!r}" for v in (*p, *n, 0.0, 0.0)) + "\n"
-                                                   for p, n in zip(tp, tn))  # fmt: skip
-                           for tp, tn in zip(positions.tolist(), normals.tolist())))
+    asc.write_text(
+        "".join(
+            "triangle\n"
+            + "".join(
+                " ".join(f"{v!r}" for v in (*p, *n, 0.0, 0.0)) + "\n" for p, n in zip(tp, tn)
+            )  # fmt: skip
+            for tp, tn in zip(positions.tolist(), normals.tolist())
+        )
+    )
     built = make_scene(mesh, width=20, height=12, interp="normals")
-    loaded = diffgz.scene_from_dict({"width": 20, "height": 12, "mesh": "ball.asc", "interp": "normals"}, tmp_path)
+    loaded = diffgz.scene_from_dict(
+        {"width": 20, "height": 12, "mesh": "ball.asc", "interp": "normals"}, tmp_path
+    )
     leaves = lambda s: jax.tree_util.tree_flatten(s)  # noqa: E731
     (a, ta), (b, tb) = leaves(built), leaves(loaded)
     assert ta == tb  # the same static fields: the background, no lights, no matrices
@@ -433,8 +463,12 @@ def test_make_scene_fills_in_a_scene_files_defaults_and_checks_its_input(tmp_pat
         np.testing.assert_allclose(np.asarray(x), np.asarray(y), rtol=1e-6, atol=1e-7)
     np.testing.assert_array_equal(np.asarray(built.material.kd), np.float32(DEFAULT_MATERIAL["kd"]))
     assert built.lights.direction.shape == (0, 3) and built.matrices.shape == (0, 4, 4)
-    lit = make_scene(mesh, lights=[((0, 0, -1), (1, 1, 1))], material={"ks": (0, 0, 0)}, dtype=jnp.float64)
-    assert lit.lights.color.shape == (1, 3) and lit.material.ks is None  # an all-zero Ks costs nothing
+    lit = make_scene(
+        mesh, lights=[((0, 0, -1), (1, 1, 1))], material={"ks": (0, 0, 0)}, dtype=jnp.float64
+    )
+    assert (
+        lit.lights.color.shape == (1, 3) and lit.material.ks is None
+    )  # an all-zero Ks costs nothing
     assert lit.dtype == jnp.float64 or not jax.config.jax_enable_x64  # float64 only where enabled
     assert make_scene(mesh, width=np.int64(2048), height=4).width == 2048  # past a file's 1024
     for bad, message in [(dict(width=0), "width: 0 is outside"), (dict(interp="phong"), "interp: expected"),

@@ -73,7 +73,9 @@ def test_flat_mode_uses_first_vertex_normal(triangle_scene):
     for t in range(2):
         pixels = image[tri == t]
         assert len(pixels) > 50
-        np.testing.assert_array_equal(pixels, np.broadcast_to(pixels[0], pixels.shape))  # one colour
+        np.testing.assert_array_equal(
+            pixels, np.broadcast_to(pixels[0], pixels.shape)
+        )  # one colour
         np.testing.assert_allclose(pixels[0], expected[t], atol=1e-6)
     assert np.abs(expected[0] - expected[1]).max() > 1e-2
 
@@ -107,7 +109,9 @@ def test_gouraud_interpolates_vertex_colours_and_phong_renormalises(triangle_sce
     np.testing.assert_allclose(img_g[inside], expected_g, atol=2e-6)
     n_interp = np.einsum("pv,pvc->pc", bary[inside], np.asarray(N)[tri[inside]])
     n_unit = n_interp / np.linalg.norm(n_interp, axis=-1, keepdims=True)
-    expected_p = lighting(jnp.asarray(n_unit), m.ka, m.kd, m.ks, m.spec, l.direction, l.color, phong.ambient)
+    expected_p = lighting(
+        jnp.asarray(n_unit), m.ka, m.kd, m.ks, m.spec, l.direction, l.color, phong.ambient
+    )
     np.testing.assert_allclose(img_p[inside], np.asarray(expected_p), atol=2e-6)
     assert np.abs(img_p[inside] - img_g[inside]).max() > 1e-3  # they do differ
 
@@ -142,7 +146,9 @@ def test_jit_vmap_grad_through_render_rasterize_shade():
     kds = jnp.array([[0.2, 0.2, 0.2], [0.7, 0.5, 0.3]])
     batch = jax.vmap(lambda kd: diffgz.shade(frags, with_kd(kd)))(kds)
     assert batch.shape == (2, 48, 48, 3)
-    np.testing.assert_allclose(np.asarray(batch[1]), np.asarray(diffgz.shade(frags, with_kd(kds[1]))), atol=1e-6)
+    np.testing.assert_allclose(
+        np.asarray(batch[1]), np.asarray(diffgz.shade(frags, with_kd(kds[1]))), atol=1e-6
+    )
 
     def loss(kd):
         return jnp.sum(diffgz.shade(frags, with_kd(kd)) ** 2)
@@ -187,7 +193,12 @@ def test_listed_shading_at_every_size_is_dense_shading(monkeypatch):
     monkeypatch.setattr(render_module, "LISTED_FROM", 0)
     jax.clear_caches()
     sphere = sphere_scene(8, 16, width=32, height=32)  # covers 57% of the image from z = 3
-    wall = jnp.array([[[-50.0, -50, -2], [50, -50, -2], [50, 50, -2]], [[-50, -50, -2], [50, 50, -2], [-50, 50, -2]]])
+    wall = jnp.array(
+        [
+            [[-50.0, -50, -2], [50, -50, -2], [50, 50, -2]],
+            [[-50, -50, -2], [50, 50, -2], [-50, 50, -2]],
+        ]
+    )
     walled = eqx.tree_at(lambda s: (s.mesh.positions, s.mesh.normals), sphere, (
         jnp.concatenate([sphere.mesh.positions, wall]),
         jnp.concatenate([sphere.mesh.normals, jnp.broadcast_to(jnp.array([0.0, 0, 1]), wall.shape)])))  # fmt: skip
@@ -199,7 +210,9 @@ def test_listed_shading_at_every_size_is_dense_shading(monkeypatch):
             rows = int(count_rows(frags)) / (32 * 32)
             levels.add((mode, sum(rows > f for f in render_module.LISTED_SIZES)))
             dense = jax.jit(render_module._shade)(frags, scene)
-            np.testing.assert_allclose(np.asarray(diffgz.shade(frags, scene)), np.asarray(dense), atol=1e-6)
+            np.testing.assert_allclose(
+                np.asarray(diffgz.shade(frags, scene)), np.asarray(dense), atol=1e-6
+            )
     jax.clear_caches()  # the programs traced with listing below LISTED_FROM
     assert {level for mode, level in levels if mode == "hard"} == {0, 1, 2}  # 2: dense
     assert {level for mode, level in levels if mode == "soft"} >= {0, 2, 3}  # 3: dense

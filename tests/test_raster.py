@@ -42,7 +42,9 @@ def brute_force(screen, width, height):
     return owner
 
 
-_rasterize = jax.jit(raster.rasterize_hard, static_argnums=(2, 3), static_argnames=("chunk", "tile"))
+_rasterize = jax.jit(
+    raster.rasterize_hard, static_argnums=(2, 3), static_argnames=("chunk", "tile")
+)
 
 
 def run(screen, width, height, tile=4, chunk=None, in_front=None):
@@ -72,7 +74,9 @@ def exact_grid(seed):
 def test_matches_all_pairs_model_on_exact_grid(seed, tile):
     screen = exact_grid(seed)
     frags = run(screen, EXACT_W, EXACT_H, tile=tile)
-    np.testing.assert_array_equal(np.asarray(frags.tri[..., 0]), brute_force(screen, EXACT_W, EXACT_H))
+    np.testing.assert_array_equal(
+        np.asarray(frags.tri[..., 0]), brute_force(screen, EXACT_W, EXACT_H)
+    )
 
 
 @pytest.mark.slow
@@ -185,7 +189,11 @@ def test_barycentrics_interpolate_the_plane():
     py, px = np.mgrid[0:12, 0:12]
     recon = bary @ np.asarray(screen[0, :, :2])
     np.testing.assert_allclose(recon[inside], np.stack([px, py], -1)[inside], atol=1e-5)
-    np.testing.assert_allclose(np.asarray(frags.depth[..., 0])[inside], (bary @ np.array([0.2, 0.4, 0.8]))[inside], atol=1e-6)
+    np.testing.assert_allclose(
+        np.asarray(frags.depth[..., 0])[inside],
+        (bary @ np.array([0.2, 0.4, 0.8]))[inside],
+        atol=1e-6,
+    )
 
 
 @pytest.mark.slow
@@ -208,7 +216,9 @@ def test_select_top_quantised_keys_keep_order_and_ties(T):
     exact = raster.select_top(chunks, n_chunks, n_pix, T, 4)
     packed = raster.select_top(chunks, n_chunks, n_pix, T, 4, key_range=(0.0, 3.0))
     np.testing.assert_array_equal(np.asarray(packed), np.asarray(exact))
-    _, runner_up = raster.select_top(chunks, n_chunks, n_pix, T, 4, key_range=(0.0, 3.0), spare=True)
+    _, runner_up = raster.select_top(
+        chunks, n_chunks, n_pix, T, 4, key_range=(0.0, 3.0), spare=True
+    )
     counts = np.bincount(np.asarray(pix), minlength=n_pix + 1)[:n_pix]
     np.testing.assert_array_equal(np.asarray(runner_up) < T, counts > 4)
     # Against a sort, pixel by pixel: key descending, then the lower triangle.

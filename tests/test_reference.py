@@ -10,7 +10,14 @@ from diffgz.images import read_ppm
 
 BACKGROUND_8BIT = (128, 112, 96)
 # Pixels allowed to differ by one 8-bit step (the course program's own rounding noise).
-ALLOWED = {"pot4.cam.p": 15, "pot4.cam.g": 20, "pot4.p": 60, "pot4.g": 60, "tri.cam.p": 0, "tri.cam.g": 0}
+ALLOWED = {
+    "pot4.cam.p": 15,
+    "pot4.cam.g": 20,
+    "pot4.p": 60,
+    "pot4.g": 60,
+    "tri.cam.p": 0,
+    "tri.cam.g": 0,
+}
 
 
 @pytest.mark.slow
@@ -46,7 +53,10 @@ def test_ppm_header_is_the_course_format(tmp_path, course):
 @pytest.mark.slow
 def test_cli_interp_override_gives_the_gouraud_reference(tmp_path, course):
     p, g = tmp_path / "p.ppm", tmp_path / "g.ppm"
-    assert main(["render", str(course.scenes / "pot4.cam.p.json"), "--interp", "color", "-o", str(p)]) == 0
+    assert (
+        main(["render", str(course.scenes / "pot4.cam.p.json"), "--interp", "color", "-o", str(p)])
+        == 0
+    )
     assert main(["render", str(course.scenes / "pot4.cam.g.json"), "-o", str(g)]) == 0
     assert p.read_bytes() == g.read_bytes()
 

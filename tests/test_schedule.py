@@ -93,7 +93,9 @@ def test_a_schedule_needs_a_soft_fit_that_moves_the_camera():
     target = synthetic_target(scene)
     for mode in ("hard", "soft"):
         problem = build_problem(scene, target, "kd", mode=mode, cache=False)
-        with pytest.raises(FitError, match="a sigma schedule needs a soft-mode fit that moves the camera"):
+        with pytest.raises(
+            FitError, match="a sigma schedule needs a soft-mode fit that moves the camera"
+        ):
             problem.with_blur(1.0, 0.01)
 
 
@@ -119,7 +121,9 @@ def test_a_schedule_fits_the_field_of_view_and_reports_its_bias():
     scene = default_scene(48, 48)
     target = synthetic_target(scene, quantize=True)
     fov = float(scene.camera.fov)
-    problem = build_problem(scene, target, "fov,kd", {"fov": fov + 3, "kd": 0.5}, mode="soft", sigma=1.0)
+    problem = build_problem(
+        scene, target, "fov,kd", {"fov": fov + 3, "kd": 0.5}, mode="soft", sigma=1.0
+    )
     t0 = time.perf_counter()
     result = solve_schedule(problem, "lm", [2.0, 1.0, 0.5])
     elapsed = time.perf_counter() - t0
@@ -139,7 +143,11 @@ def test_a_schedule_fits_the_field_of_view_and_reports_its_bias():
     # noise and the background leave, and the result says so.
     assert abs(result.params["camera"]["fov"] - fov) < 1.0
     rounds = result.corrections
-    assert rounds and bias["corrected"] and all(c["sigma"] == CORRECT_BLUR * stages[-1]["sigma"] for c in rounds)
+    assert (
+        rounds
+        and bias["corrected"]
+        and all(c["sigma"] == CORRECT_BLUR * stages[-1]["sigma"] for c in rounds)
+    )
     first, _ = hard_fit(problem, np.asarray(stages[-1]["q"]), problem.noise_floor)
     assert result.rmse == min(c["hard_rmse"] for c in rounds) <= first  # the best iterate kept
     np.testing.assert_allclose(result.rmse, hard_fit(problem, result.q, problem.noise_floor)[0])

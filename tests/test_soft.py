@@ -80,7 +80,9 @@ def float64_loss():
 
         @jax.jit
         def loss(xs):
-            s = eqx.tree_at(lambda s: [PARAMETERS[n](s) for n in names], scene, [xs[n] for n in names])
+            s = eqx.tree_at(
+                lambda s: [PARAMETERS[n](s) for n in names], scene, [xs[n] for n in names]
+            )
             return jnp.sum(pixel_weights * diffgz.render(s, "soft", **kw))
 
         x0 = {n: PARAMETERS[n](scene) for n in names}
@@ -177,7 +179,9 @@ def test_rasterize_once_reshade_many():
     np.testing.assert_allclose(np.asarray(diffgz.shade(frags, scene)),
                                np.asarray(diffgz.render(scene, "soft", sigma=0.5, gamma=0.01)), atol=1e-6)  # fmt: skip
     kds = jnp.array([[0.2, 0.3, 0.4], [0.8, 0.7, 0.6], [0.5, 0.5, 0.5]])
-    batch = jax.jit(jax.vmap(lambda kd: diffgz.shade(frags, eqx.tree_at(lambda s: s.material.kd, scene, kd))))(kds)
+    batch = jax.jit(
+        jax.vmap(lambda kd: diffgz.shade(frags, eqx.tree_at(lambda s: s.material.kd, scene, kd)))
+    )(kds)
     assert batch.shape == (3, 40, 40, 3)
     assert not np.allclose(np.asarray(batch[0]), np.asarray(batch[1]))
 
@@ -198,7 +202,9 @@ def test_compact_fragments_shade_as_dense(mode):
         used = int(np.sum(np.asarray(dense.weight) > 0))
         assert used < 48 * 48 * 4
     assert used <= listed.tri.shape[0] < 2 * max(used, 256)
-    np.testing.assert_allclose(np.asarray(diffgz.shade(listed, scene)), np.asarray(diffgz.shade(dense, scene)), atol=1e-5)
+    np.testing.assert_allclose(
+        np.asarray(diffgz.shade(listed, scene)), np.asarray(diffgz.shade(dense, scene)), atol=1e-5
+    )
     assert diffgz.compact(listed) is listed
     sized = jax.jit(lambda f: diffgz.compact(f, size=listed.tri.shape[0]))(dense)
     np.testing.assert_array_equal(np.asarray(sized.pixel), np.asarray(listed.pixel))
@@ -227,7 +233,9 @@ def _vmap_over_cameras_and_lights(dtype):
     # 1 / gamma (and the fade of candidates near the K kept by up to 1.5 / coverage.FADE).
     atol = 1e-4 if dtype == jnp.float32 else 1e-11
     for i in range(2):
-        np.testing.assert_allclose(np.asarray(batch[i]), np.asarray(at_camera(positions[i])), atol=atol)
+        np.testing.assert_allclose(
+            np.asarray(batch[i]), np.asarray(at_camera(positions[i])), atol=atol
+        )
     colors = jnp.stack([scene.lights.color, 0.5 * scene.lights.color])
     lit = jax.vmap(lambda c: diffgz.render(eqx.tree_at(lambda s: s.lights.color, scene, c)))(colors)
     assert lit.shape == (2, 32, 32, 3) and float(lit[0].sum()) > float(lit[1].sum())
@@ -241,7 +249,9 @@ def test_no_specular_term_is_left_out():
     scene = default_scene(32, 32)
     without = eqx.tree_at(lambda s: s.material, scene, m)
     with_zero = eqx.tree_at(lambda s: s.material, scene, Material(m.ka, m.kd, jnp.zeros(3), m.spec))
-    np.testing.assert_allclose(np.asarray(diffgz.render(without)), np.asarray(diffgz.render(with_zero)), atol=1e-7)
+    np.testing.assert_allclose(
+        np.asarray(diffgz.render(without)), np.asarray(diffgz.render(with_zero)), atol=1e-7
+    )
     frags = diffgz.rasterize(scene)
     hlo = jax.jit(diffgz.shade).lower(frags, without).as_text()
     # The power is exp(s log b) (safe.safe_pow); nothing else in shading takes a log.
@@ -253,7 +263,9 @@ def test_soft_argument_errors():
     scene = default_scene(16, 16)
     with pytest.raises(diffgz.DiffgzError, match="sigma must be positive"):
         diffgz.rasterize(scene, "soft", sigma=0.0)
-    with pytest.raises(diffgz.DiffgzError, match="K .candidates per pixel. must be a positive integer"):
+    with pytest.raises(
+        diffgz.DiffgzError, match="K .candidates per pixel. must be a positive integer"
+    ):
         diffgz.rasterize(scene, "soft", K=0)
     with pytest.raises(diffgz.DiffgzError, match="unknown mode 'fuzzy'"):
         diffgz.rasterize(scene, "fuzzy")
@@ -297,4 +309,6 @@ def test_truncated_counts_the_pixels_with_more_than_K_candidates():
         np.testing.assert_array_equal(kept.sum(-1), np.minimum(counts, K))
         if K == 4:  # nothing dropped: each pixel keeps exactly the triangles that reach it
             for t in range(4):
-                np.testing.assert_array_equal(np.any(np.asarray(f.tri) == t, axis=-1), reaching[..., t])
+                np.testing.assert_array_equal(
+                    np.any(np.asarray(f.tri) == t, axis=-1), reaching[..., t]
+                )

@@ -25,7 +25,11 @@ def suite():
 def rows_of(suite, name):
     case = CASES[name]
     with jax.enable_x64(True):
-        return [suite.run(case, mode, dtype) for mode in case.modes for dtype in (jnp.float32, jnp.float64)]
+        return [
+            suite.run(case, mode, dtype)
+            for mode in case.modes
+            for dtype in (jnp.float32, jnp.float64)
+        ]
 
 
 @pytest.mark.slow
@@ -57,9 +61,7 @@ def render(name, mode="hard", dtype=jnp.float32, edit=None):
     if edit:
         scene = edit(scene)
     kw = {} if mode == "hard" else dict(sigma=case.sigma, gamma=case.gamma)
-    return scene, diffgz.rasterize(scene, mode, **kw), np.asarray(
-        diffgz.render(scene, mode, **kw)
-    )
+    return scene, diffgz.rasterize(scene, mode, **kw), np.asarray(diffgz.render(scene, mode, **kw))
 
 
 def without(index):
@@ -109,7 +111,9 @@ def test_shared_edge_through_pixel_centres():
     name = "edge through pixel centres (shared)"
     scene, frags, _ = render(name, "hard")
     screen = np.asarray(screen_space(scene)[0])
-    assert np.all(screen[:2, [0, 0], 0] == [[SIZE // 2] * 2, [SIZE // 2] * 2])  # model x = 0 is screen x = 8
+    assert np.all(
+        screen[:2, [0, 0], 0] == [[SIZE // 2] * 2, [SIZE // 2] * 2]
+    )  # model x = 0 is screen x = 8
     y = screen[0, :2, 1]
     rows = np.arange(int(np.ceil(y.min())), int(np.floor(y.max())) + 1)
     assert len(rows) >= 5
@@ -186,8 +190,12 @@ def test_materialized_and_materialized_gradient_change_no_value_or_derivative():
     for barrier in (materialized, materialized_gradient):
         g = lambda x: f(x, barrier)  # noqa: E731
         assert float(g(x)) == float(plain(x))
-        np.testing.assert_allclose(np.asarray(jax.grad(g)(x)), np.asarray(jax.grad(plain)(x)), rtol=1e-6)
-        np.testing.assert_allclose(np.asarray(jax.jacfwd(g)(x)), np.asarray(jax.jacfwd(plain)(x)), rtol=1e-6)
+        np.testing.assert_allclose(
+            np.asarray(jax.grad(g)(x)), np.asarray(jax.grad(plain)(x)), rtol=1e-6
+        )
+        np.testing.assert_allclose(
+            np.asarray(jax.jacfwd(g)(x)), np.asarray(jax.jacfwd(plain)(x)), rtol=1e-6
+        )
         assert np.isnan(float(jax.jit(g)(x.at[0].set(jnp.nan))))
 
 
@@ -200,6 +208,8 @@ def test_stiff_fits_converge_or_stop_cleanly():
         assert all(np.isfinite(e["loss"]) for e in f.history), f.name
         assert f.ok, (f.name, f.relative_error, f.message)
     corner = fits.pop("8-bit target (256 px), from ks=0.9, spec=2")
-    assert not corner.converged and "degenerate corner" in corner.message and "spec" in corner.message
+    assert (
+        not corner.converged and "degenerate corner" in corner.message and "spec" in corner.message
+    )
     for f in fits.values():  # the others reach 1e-3
         assert f.converged and f.relative_error <= 1e-3, (f.name, f.relative_error, f.message)

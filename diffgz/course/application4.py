@@ -163,9 +163,13 @@ class Application4:
 
 
 def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m diffgz.course.application4", description=__doc__.split("\n")[0])
+    parser = argparse.ArgumentParser(
+        prog="python -m diffgz.course.application4", description=__doc__.split("\n")[0]
+    )
     parser.add_argument("--asc", required=True, help="the model, e.g. ../shared/hw4/pot4.asc")
-    parser.add_argument("-o", "--output", default="output.ppm", help="PPM to write (default output.ppm)")
+    parser.add_argument(
+        "-o", "--output", default="output.ppm", help="PPM to write (default output.ppm)"
+    )
     parser.add_argument("--interp", choices=sorted(INTERP), default="normals")
     parser.add_argument("--default-camera", action="store_true", help="skip the #if 1 camera block")
     args = parser.parse_args(argv)

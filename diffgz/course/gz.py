@@ -120,7 +120,9 @@ def _floats(value, n, what):
 def _light(value, what) -> GzLight:
     if isinstance(value, GzLight) or (isinstance(value, (tuple, list)) and len(value) == 2):
         direction, color = value
-        return GzLight(_floats(direction, 3, f"{what} direction"), _floats(color, 3, f"{what} color"))
+        return GzLight(
+            _floats(direction, 3, f"{what} direction"), _floats(color, 3, f"{what} color")
+        )
     raise GzError(f"{what}: expected a GzLight (direction, color), got {value!r}")
 
 
@@ -307,8 +309,10 @@ def GzPutAttribute(render_: GzRender, numAttributes: int, nameList, valueList) -
         elif token == GZ_SPECULAR_COEFFICIENT:
             render_.Ks = _floats(value, 3, "GZ_SPECULAR_COEFFICIENT")
         elif token == GZ_DISTRIBUTION_COEFFICIENT:
-            if isinstance(value, bool) or not isinstance(value, (int, float)) or not (
-                math.isfinite(value) and value >= 0
+            if (
+                isinstance(value, bool)
+                or not isinstance(value, (int, float))
+                or not (math.isfinite(value) and value >= 0)
             ):
                 raise GzError(f"GZ_DISTRIBUTION_COEFFICIENT: expected a number >= 0, got {value!r}")
             render_.spec = float(value)

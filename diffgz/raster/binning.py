@@ -64,7 +64,9 @@ def bin_triangles(screen, in_front, width, height, tile=DEFAULT_TILE, grow=0.0) 
     hi_x = jnp.minimum(jnp.floor(highest(x) + grow), width - 1)
     lo_y = jnp.maximum(jnp.ceil(lowest(y) - grow), 0)
     hi_y = jnp.minimum(jnp.floor(highest(y) + grow), height - 1)
-    finite = functools.reduce(jnp.logical_and, [jnp.isfinite(a[:, k]) for a in (x, y, z) for k in range(3)])
+    finite = functools.reduce(
+        jnp.logical_and, [jnp.isfinite(a[:, k]) for a in (x, y, z) for k in range(3)]
+    )
     # Zero-area triangles cover nothing: their edge functions vanish everywhere.
     valid = in_front & finite & (area2 != 0) & (lo_x <= hi_x) & (lo_y <= hi_y)
     # Clip before the integer cast so that huge coordinates cannot overflow it.
@@ -170,7 +172,6 @@ def tile_pixels(tile: int):
     """Pixel offsets (dx, dy) inside a tile, row-major, int32."""
     d = jnp.arange(tile, dtype=jnp.int32)
     return jnp.tile(d, tile), jnp.repeat(d, tile)
-
 
 
 def pair_chunks(s: Bins, chunk: int):

@@ -131,7 +131,9 @@ def triangles(x, y, z) -> Triangles:
         ey.append(dy)
         inv_length2.append(1 / jnp.where(length2 > 0, length2, 1))
     inv_area2 = 1 / jnp.where(ok, area2, 1)  # E / area2: the barycentrics, either winding
-    return Triangles(tuple(xa), tuple(ya), tuple(ex), tuple(ey), tuple(inv_length2), inv_area2, tuple(z), ok)
+    return Triangles(
+        tuple(xa), tuple(ya), tuple(ex), tuple(ey), tuple(inv_length2), inv_area2, tuple(z), ok
+    )
 
 
 def soft_terms(tri: Triangles, px, py):
@@ -316,7 +318,9 @@ def aggregate(covered, z_prime, gamma, faded=None):
     # XLA's CPU code may contract z'_j and z'_k into multiply-adds differently, so that
     # z'_j - z'_k is a few ulp instead of 0 for coincident layers, which then no longer hide
     # each other exactly.
-    occlusion = (_occlusion_unrolled if K <= UNROLLED_UP_TO else _occlusion_looped)(D, z_prime, gamma)
+    occlusion = (_occlusion_unrolled if K <= UNROLLED_UP_TO else _occlusion_looped)(
+        D, z_prime, gamma
+    )
     transmittance = 1 - jnp.minimum(occlusion, 1)
     # The floor only where the candidates' mean transmittance is below FLOOR_BELOW (three
     # or more layers coincide): elsewhere a fully hidden fragment weighs exactly 0, so that

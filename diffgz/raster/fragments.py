@@ -166,8 +166,9 @@ def list_rows(fragments: Fragments, size: int) -> Fragments:
         weight=take(fragments.weight, 0),
         bary=take(fragments.bary, 0),
         depth=take(fragments.depth, 1),
-        background=(jnp.zeros(size, fragments.weight.dtype) if K > 1
-                    else take(fragments.background, 1)),  # fmt: skip
+        background=(
+            jnp.zeros(size, fragments.weight.dtype) if K > 1 else take(fragments.background, 1)
+        ),  # fmt: skip
         truncated=fragments.truncated,
         n_triangles=fragments.n_triangles,
         sign_width=fragments.sign_width,

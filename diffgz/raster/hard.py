@@ -109,7 +109,6 @@ def rasterize_hard(
     )
 
 
-
 def barycentrics(screen, tri, width: int, height: int):
     """Screen-space barycentrics (H, W, 3) of triangle ``tri[y, x]`` at each pixel centre.
 

@@ -267,7 +267,11 @@ if available:
             # Pixels deeper inside than sigma (and a rounding margin) have coverage 1: there
             # the distance need not be computed. The distance to the boundary inside is the
             # least distance to the edges' lines, a barycentric times h.
-            h0, h1, h2 = _line_scale(ex0, ey0, ia), _line_scale(ex1, ey1, ia), _line_scale(ex2, ey2, ia)
+            h0, h1, h2 = (
+                _line_scale(ex0, ey0, ia),
+                _line_scale(ex1, ey1, ia),
+                _line_scale(ex2, ey2, ia),
+            )
             deep = float(sigma) + size
             edges = (_soft_line(xa0, ya0, ex0, ey0, sign, reach, size),
                      _soft_line(xa1, ya1, ex1, ey1, sign, reach, size),
@@ -372,7 +376,12 @@ if available:
         for t in range(T):
             finite = True
             for k in range(3):
-                finite = finite and np.isfinite(x[t, k]) and np.isfinite(y[t, k]) and np.isfinite(z[t, k])
+                finite = (
+                    finite
+                    and np.isfinite(x[t, k])
+                    and np.isfinite(y[t, k])
+                    and np.isfinite(z[t, k])
+                )
             if not (in_front[t] and finite and area2[t] != 0):
                 continue
             lo_x = max(np.ceil(min(x[t, 0], x[t, 1], x[t, 2])), 0.0)
@@ -397,7 +406,9 @@ if available:
         width, height = _buffer(frame, _ARGS, 3, _I32)
         winner = _buffer(frame, _RETS, 0, _I32)
         winner[:] = T
-        valid, box_lo, box_hi = _hard_boxes(x, y, z, area2, _buffer(frame, _ARGS, 2, _I32), width, height)
+        valid, box_lo, box_hi = _hard_boxes(
+            x, y, z, area2, _buffer(frame, _ARGS, 2, _I32), width, height
+        )
         _zbuffer(x, y, z, area2, valid, box_lo, box_hi, _arange(max(width, height), like), width, height,
                  winner)  # fmt: skip
         return 0
@@ -513,7 +524,9 @@ def zbuffer(screen, area2, in_front, width: int, height: int):
     itself (``_hard_boxes``): reading the screen once costs less than XLA's slices of it."""
     result = jax.ShapeDtypeStruct((width * height,), jnp.int32)
     sizes = np.array([width, height], np.int32)
-    return _call(_target("zbuffer", screen.dtype), result, screen, area2, in_front.astype(jnp.int32), sizes)
+    return _call(
+        _target("zbuffer", screen.dtype), result, screen, area2, in_front.astype(jnp.int32), sizes
+    )
 
 
 def soft_candidates(bins, setup, near, far, sigma, reach, K: int, width: int, height: int):
