@@ -85,13 +85,14 @@ def uv_sphere(n_lat=16, n_lon=32, radius=1.0):
     unit = np.stack([np.sin(T) * np.sin(P), np.cos(T), np.sin(T) * np.cos(P)], -1)
     i, j = np.meshgrid(np.arange(n_lat), np.arange(n_lon), indexing="ij")
     a, b, c, d = (i, j), (i, j + 1), (i + 1, j), (i + 1, j + 1)
+    # pairs of triangles, (lat, lon, 2, 3, 3)
     pair = np.stack(
         [
             np.stack([unit[a], unit[c], unit[b]], axis=2),
             np.stack([unit[b], unit[c], unit[d]], axis=2),
         ],
         axis=2,
-    )  # (lat, lon, 2, 3, 3)
+    )
     keep = np.stack([i > 0, i < n_lat - 1], axis=2)  # quad by quad, (a, c, b) first
     normals = pair[keep]
     return radius * normals, normals

@@ -92,6 +92,12 @@ def _scene(tmp_path, **fields):
     return _write(tmp_path, "scene.json", json.dumps(data))
 
 
+def _camera(position=(0, 0, -5), worldup=(0, 1, 0), **more):
+    """A camera field looking at the origin (no fov unless given)."""
+    fields = {"position": list(position), "lookat": [0, 0, 0], "worldup": list(worldup)}
+    return {"camera": {**fields, **more}}
+
+
 @pytest.mark.parametrize(
     "fields,message",
     [
@@ -108,43 +114,10 @@ def _scene(tmp_path, **fields):
         ({"lights": [{"direction": [0, 0, -1], "color": [1, 1, 1]}] * 11}, "11 lights: at most 10"),
         ({"matrices": [[[1, 0, 0, 0]] * 4] * 98}, "98 matrices overflow the matrix stack of 100"),
         ({"matrices": [[[1, 0, 0]] * 4]}, r"matrices\[0\]\[0\]: expected a list of 4 numbers"),
-        (
-            {"camera": {"position": [0, 0, -5], "lookat": [0, 0, 0], "worldup": [0, 1, 0]}},
-            "camera: missing field 'fov'",
-        ),
-        (
-            {
-                "camera": {
-                    "position": [0, 0, 0],
-                    "lookat": [0, 0, 0],
-                    "worldup": [0, 1, 0],
-                    "fov": 40,
-                }
-            },
-            "lookat equals position",
-        ),
-        (
-            {
-                "camera": {
-                    "position": [0, 0, -5],
-                    "lookat": [0, 0, 0],
-                    "worldup": [0, 0, 1],
-                    "fov": 40,
-                }
-            },
-            "parallel to the view",
-        ),
-        (
-            {
-                "camera": {
-                    "position": [0, 0, -5],
-                    "lookat": [0, 0, 0],
-                    "worldup": [0, 1, 0],
-                    "fov": 180,
-                }
-            },
-            r"camera.fov: 180 is outside \(0, 180\)",
-        ),
+        (_camera(), "camera: missing field 'fov'"),
+        (_camera(position=[0, 0, 0], fov=40), "lookat equals position"),
+        (_camera(worldup=[0, 0, 1], fov=40), "parallel to the view"),
+        (_camera(fov=180), r"camera.fov: 180 is outside \(0, 180\)"),
         ({"interp": "phong"}, "interp: expected one of 'flat', 'color', 'normals', got \"phong\""),
         ({"background": [4096, 0, 0]}, r"background\[0\]: 4096 is outside 0..4095"),
         ({"ambient": [0.3, 0.3]}, "ambient: expected a list of 3 numbers"),

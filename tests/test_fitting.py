@@ -180,9 +180,8 @@ def test_several_targets_share_the_parameters():
     relit = eqx.tree_at(lambda s: s.lights.color, scene, scene.lights.color[::-1])
     targets = [synthetic_target(scene), synthetic_target(relit)]
     problem = build_problem([scene, relit], targets, "kd,ks,spec", "kd=0.3,ks=0.6,spec=8")
-    covered = int(
-        np.sum(np.asarray(diffgz.rasterize(scene).background) < 1)
-    )  # the default mask: foreground
+    # the default mask: foreground
+    covered = int(np.sum(np.asarray(diffgz.rasterize(scene).background) < 1))
     assert 0 < covered < 48 * 48 and problem.n_residuals == 2 * covered * 3
     result = solve(problem, "lm", truth=problem.spec.q_of_scene(scene))
     assert result.history[-1]["param_error"] < 1e-4
@@ -336,11 +335,12 @@ def test_cli_fit_writes_the_result(tmp_path, course):
     [
         (["--fit", "kd,shininess"], "unknown parameter 'shininess'", 2),  # a bad argument value
         (["--init", "kd=2"], "--init kd=2 is outside its range", 2),
+        # bad input
         (
             ["--target", "{tmp}/small.ppm"],
             "the target is 8x8, the scene renders 256x256",
             1,
-        ),  # bad input
+        ),
         (["--target", "{tmp}/nothing.ppm"], "nothing.ppm: cannot read image", 1),
         (["--fit", "kd,ks,lights"], "not identifiable together", 2),
     ],
@@ -435,16 +435,14 @@ def test_noise_floor_and_the_bound_check(reference):
     assert float_problem.noise_floor is None
     spec = problem.spec
     q = np.array([1.0, 0.5, 1e-5])
-    message = _pushing_out(
-        spec, q, np.array([-1.0, -1.0, 1.0])
-    )  # at 1 falling upwards, at 0 downwards
+    # at 1 falling upwards, at 0 downwards
+    message = _pushing_out(spec, q, np.array([-1.0, -1.0, 1.0]))
     assert "kd[r] = 1" in message and "kd[b] = 1e-05" in message and "kd[g]" not in message
     assert "falls outwards" in message and "inwards" not in message
     message = _pushing_out(spec, q, np.array([1.0, -1.0, -1.0]))  # the data pull both inwards
     assert "fit is stuck" in message and "outwards" not in message and "kd[g]" not in message
-    assert (
-        _pushing_out(spec, np.array([0.9, 0.5, 0.2]), np.array([-1.0, 1.0, 1.0])) is None
-    )  # none at an edge
+    # none at an edge
+    assert _pushing_out(spec, np.array([0.9, 0.5, 0.2]), np.array([-1.0, 1.0, 1.0])) is None
 
 
 def test_start_points_cover_the_ranges(reference):

@@ -55,9 +55,8 @@ def test_a_second_process_reads_the_first_ones_programs(tmp_path):
     first = json.loads(_python(_CACHED_RENDER, DIFFGZ_CACHE_DIR=str(tmp_path)).splitlines()[-1])
     written = sorted(p.name for p in tmp_path.iterdir())
     assert first["dir"] == str(tmp_path) and first["hits"] == 0 and first["misses"] >= 1
-    assert any(name.startswith("jit__render") for name in written), (
-        written
-    )  # the kernel's program too
+    # the kernel's program too
+    assert any(name.startswith("jit__render") for name in written), written
     second = json.loads(_python(_CACHED_RENDER, DIFFGZ_CACHE_DIR=str(tmp_path)).splitlines()[-1])
     assert second["hits"] == len(written) and second["misses"] == 0
     assert second["sum"] == first["sum"]
@@ -180,15 +179,12 @@ def test_obj_with_normals_per_corner_and_polygons(tmp_path):
                     "vn 1 0 0\nvn 0 1 0\nvt 0 0\nf 1/1/1 2/1/2 3/1/1 4/1/2\nf -1//2 1//1 2//1\n")  # fmt: skip
     mesh = load_mesh(path)
     assert not mesh.computed_normals and mesh.positions.shape == (3, 3, 3)
-    np.testing.assert_array_equal(
-        mesh.positions[:2], QUAD[[[0, 1, 2], [0, 2, 3]]]
-    )  # a fan from corner 1
-    np.testing.assert_array_equal(
-        mesh.normals[0], [[1, 0, 0], [0, 1, 0], [1, 0, 0]]
-    )  # the file's, as given
-    np.testing.assert_array_equal(
-        mesh.positions[2], [[0, 0, 1], [0, 0, 0], [1, 0, 0]]
-    )  # -1: the last vertex
+    # a fan from corner 1
+    np.testing.assert_array_equal(mesh.positions[:2], QUAD[[[0, 1, 2], [0, 2, 3]]])
+    # the file's, as given
+    np.testing.assert_array_equal(mesh.normals[0], [[1, 0, 0], [0, 1, 0], [1, 0, 0]])
+    # -1: the last vertex
+    np.testing.assert_array_equal(mesh.positions[2], [[0, 0, 1], [0, 0, 0], [1, 0, 0]])
 
 
 def test_obj_without_normals_gets_area_weighted_ones(tmp_path):
@@ -301,9 +297,8 @@ def test_result_scene_json_renders_the_fit(small_fit):
     for name in ("kd", "ks"):
         np.testing.assert_allclose(np.asarray(getattr(fitted.material, name)), record["params"]["material"][name],
                                    rtol=1e-6)  # fmt: skip
-    np.testing.assert_array_equal(
-        np.asarray(fitted.material.ka), np.asarray(scene.material.ka)
-    )  # not fitted
+    # not fitted
+    np.testing.assert_array_equal(np.asarray(fitted.material.ka), np.asarray(scene.material.ka))
     import imageio.v3 as iio
 
     again = np.asarray(diffgz.display(diffgz.render(fitted))) >> 4  # the PNG's 8 bits
@@ -466,9 +461,8 @@ def test_make_scene_fills_in_a_scene_files_defaults_and_checks_its_input(tmp_pat
     lit = make_scene(
         mesh, lights=[((0, 0, -1), (1, 1, 1))], material={"ks": (0, 0, 0)}, dtype=jnp.float64
     )
-    assert (
-        lit.lights.color.shape == (1, 3) and lit.material.ks is None
-    )  # an all-zero Ks costs nothing
+    # an all-zero Ks costs nothing
+    assert lit.lights.color.shape == (1, 3) and lit.material.ks is None
     assert lit.dtype == jnp.float64 or not jax.config.jax_enable_x64  # float64 only where enabled
     assert make_scene(mesh, width=np.int64(2048), height=4).width == 2048  # past a file's 1024
     for bad, message in [(dict(width=0), "width: 0 is outside"), (dict(interp="phong"), "interp: expected"),

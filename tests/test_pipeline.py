@@ -73,9 +73,8 @@ def test_flat_mode_uses_first_vertex_normal(triangle_scene):
     for t in range(2):
         pixels = image[tri == t]
         assert len(pixels) > 50
-        np.testing.assert_array_equal(
-            pixels, np.broadcast_to(pixels[0], pixels.shape)
-        )  # one colour
+        # one colour
+        np.testing.assert_array_equal(pixels, np.broadcast_to(pixels[0], pixels.shape))
         np.testing.assert_allclose(pixels[0], expected[t], atol=1e-6)
     assert np.abs(expected[0] - expected[1]).max() > 1e-2
 

@@ -111,9 +111,8 @@ def test_shared_edge_through_pixel_centres():
     name = "edge through pixel centres (shared)"
     scene, frags, _ = render(name, "hard")
     screen = np.asarray(screen_space(scene)[0])
-    assert np.all(
-        screen[:2, [0, 0], 0] == [[SIZE // 2] * 2, [SIZE // 2] * 2]
-    )  # model x = 0 is screen x = 8
+    # model x = 0 is screen x = 8
+    assert np.all(screen[:2, [0, 0], 0] == [[SIZE // 2] * 2, [SIZE // 2] * 2])
     y = screen[0, :2, 1]
     rows = np.arange(int(np.ceil(y.min())), int(np.floor(y.max())) + 1)
     assert len(rows) >= 5
