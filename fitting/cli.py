@@ -56,8 +56,9 @@ def _parser():
     p.add_argument(
         "--init",
         default=None,
-        help="starting values, e.g. kd=0.3,ks=0.8,spec=5 or kd=0.7/0.6/0.5 (default: the scene's own "
-        f"values, which a fit to a render of that scene starts at the answer; the demo: {DEMO_INIT})",
+        help="starting values, e.g. kd=0.3,ks=0.8,spec=5 or kd=0.7/0.6/0.5 (default: the scene's "
+        "own values, which a fit to a render of that scene starts at the answer; the demo: "
+        f"{DEMO_INIT})",
     )
     p.add_argument("--solver", default="lm", choices=("lm", "gn", "dogleg", "bfgs", "adam"))
     p.add_argument("--mode", default="hard", choices=("hard", "soft"))
@@ -84,19 +85,19 @@ def _parser():
     p.add_argument(
         "--schedule",
         default="none",
-        help="soft fits that move the camera: sigmas from coarse to fine, each stage starting from the "
-        "last, e.g. 0.5,0.25,0.125 (auto: 0.5 px down to 1/32 in steps of sqrt 2, stopping where the "
-        "soft model's bias is below the target's noise), then bias-correction rounds (--correct); "
-        "the result reports each stage's model bias",
+        help="soft fits that move the camera: sigmas from coarse to fine, each stage starting "
+        "from the last, e.g. 0.5,0.25,0.125 (auto: 0.5 px down to 1/32 in steps of sqrt 2, "
+        "stopping where the soft model's bias is below the target's noise), then bias-correction "
+        "rounds (--correct); the result reports each stage's model bias",
     )
     p.add_argument(
         "--correct",
         type=int,
         default=None,
         metavar="N",
-        help="with --schedule: at most N bias-correction rounds after the last stage (at twice its sigma), "
-        "fitting the soft model to the target plus its bias against the hard render (0: none; default "
-        "fitting.schedule.CORRECT_ROUNDS)",
+        help="with --schedule: at most N bias-correction rounds after the last stage (at twice "
+        "its sigma), fitting the soft model to the target plus its bias against the hard render "
+        "(0: none; default fitting.schedule.CORRECT_ROUNDS)",
     )
     p.add_argument(
         "--K",
@@ -109,7 +110,8 @@ def _parser():
         "--starts",
         type=int,
         default=1,
-        help="fit from N starts (--init first, then a Latin hypercube over the ranges); keep the best",
+        help="fit from N starts (--init first, then a Latin hypercube over the ranges); keep the "
+        "best",
     )
     p.add_argument("--float64", action="store_true", help="fit in float64 (default float32)")
     p.add_argument(
@@ -173,7 +175,8 @@ def _fit(args) -> int:
         scenes, targets = [scene], [synthetic_target(scene, quantize=True)]
         fit, init = args.fit or DEMO_FIT, args.init if args.init is not None else DEMO_INIT
         print(
-            f"built-in demo: the torus scene against its own 8-bit render, fitting {fit} from {init}"
+            f"built-in demo: the torus scene against its own 8-bit render, fitting {fit} from "
+            f"{init}"
         )
     else:
         if not args.target:
@@ -197,7 +200,8 @@ def _fit(args) -> int:
         print(note)
     if problem.mask == "foreground":
         print(
-            f"mask: the foreground ({problem.n_residuals // 3} pixels); --mask all counts the background too"
+            f"mask: the foreground ({problem.n_residuals // 3} pixels); --mask all counts the "
+            "background too"
         )
     print(f"fitting {len(problem.q0)} values ({', '.join(problem.spec.names)}) to {problem.n_residuals} residuals, "
           f"{args.solver}, {args.mode} mode, {np.dtype(dtype).name}; compiling...")  # fmt: skip
@@ -224,7 +228,8 @@ def _fit(args) -> int:
             )
     t_output = time.perf_counter()
     print(
-        f"{result.message}: {result.iterations} iterations, loss {result.loss:.6e}, rmse {result.rmse:.3e}"
+        f"{result.message}: {result.iterations} iterations, loss {result.loss:.6e}, rmse "
+        f"{result.rmse:.3e}"
     )
     print(result.table())
     if result.stages is not None:
@@ -241,7 +246,8 @@ def _fit(args) -> int:
         print(result.bias["message"])
     ident = result.identifiability
     print(
-        f"identifiability: rank {ident['rank']} of {ident['n_params']}, condition {ident['condition']:.3g}"
+        f"identifiability: rank {ident['rank']} of {ident['n_params']}, condition "
+        f"{ident['condition']:.3g}"
     )
     for null in ident["null_directions"]:
         print(

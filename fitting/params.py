@@ -273,14 +273,16 @@ def make_spec(names, scene: Scene, gauge: str = "refuse", mode: str = "hard") ->
     moving = [n for n in names if field(n).type.geometry]
     if moving and mode != "soft":
         raise FitArgumentError(
-            f"fitting {', '.join(moving)} moves edges: use --mode soft (hard-mode gradients do not see edges)"
+            f"fitting {', '.join(moving)} moves edges: use --mode soft (hard-mode gradients do not "
+            "see edges)"
         )
     held, notes = [], []
     for trades, hold, why in gauge_ambiguities(names, scene):
         if gauge == "refuse":
             raise FitArgumentError(
                 f"{trades} are not identifiable together ({why}): hold one fixed "
-                f"(e.g. leave {hold} out of --fit) or pass --gauge fix (holds {hold} at the scene's value)"
+                f"(e.g. leave {hold} out of --fit) or pass --gauge fix (holds {hold} at the "
+                "scene's value)"
             )
         if gauge == "fix":
             names = [n for n in names if n != hold]

@@ -65,7 +65,10 @@ def run_report(
     noises = ("none", "8-bit")
     steps = {"adam": 1500 if quick else 3000, "bfgs": 200 if quick else 500}
     summary, history_rows = [], []
-    machine = f"{platform.machine()} {os.cpu_count()} cores, JAX {jax.__version__} on {jax.devices()[0].platform}"
+    platform_name = jax.devices()[0].platform
+    machine = (
+        f"{platform.machine()} {os.cpu_count()} cores, JAX {jax.__version__} on {platform_name}"
+    )
     print(f"fitting report: {FIT} from {INIT}; float32; {machine}")
     scene_name = None
     grid = [(size, mode, noise, solver) for size in sizes for mode in modes

@@ -267,7 +267,10 @@ def solve(
             loss = float(loss)
             elapsed = time.perf_counter() - t_start
             if not math.isfinite(loss) or not np.all(np.isfinite(np.asarray(u_new))):
-                message = f"stopped at iteration {it}: the loss became non-finite; returning the last finite iterate"
+                message = (
+                    f"stopped at iteration {it}: the loss became non-finite; "
+                    "returning the last finite iterate"
+                )
                 it -= 1
                 break
             u, q_at_u, state_at_u = u_new, np.asarray(q, float), state
@@ -275,7 +278,10 @@ def solve(
             report(history[-1])
             if solver in LEAST_SQUARES and _stalled(history, rtol):
                 converged = True
-                message = f"converged (loss unchanged to {STALL_RTOL:g} relative over {STALL_STEPS} iterations)"
+                message = (
+                    f"converged (loss unchanged to {STALL_RTOL:g} relative over "
+                    f"{STALL_STEPS} iterations)"
+                )
                 break
             if bool(done):
                 result = jax.tree_util.tree_unflatten(_RESULT, [code])

@@ -21,10 +21,12 @@ from diffgz.scene import Material
 def main(argv=None) -> int:
     t0 = time.perf_counter()
     print(
-        "diffgz stability: forward and gradient finite; gradient error against float64 central differences"
+        "diffgz stability: forward and gradient finite; gradient error against float64 central "
+        "differences"
     )
     print(
-        f"(tolerance {TOLERANCE['float64']:g} in float64, {TOLERANCE['float32']:g} in float32); 16x16 scenes\n"
+        f"(tolerance {TOLERANCE['float64']:g} in float64, {TOLERANCE['float32']:g} in float32); "
+        "16x16 scenes\n"
     )
     print(header())
     rows = run_suite(progress=True)

@@ -82,7 +82,8 @@ def decode(values: np.ndarray, encoding: str = "auto", source: str = "<array>") 
     if encoding == "hw4":
         if bits != 8:
             raise FitError(
-                f"{source}: the hw4 encoding is for 8-bit images (intensity >> 4), this one is {bits}-bit"
+                f"{source}: the hw4 encoding is for 8-bit images (intensity >> 4), this one is "
+                f"{bits}-bit"
             )
         image = (16 * a.astype(np.float64) + 8) / MAX_INTENSITY
     else:
