@@ -256,6 +256,5 @@ def _ply_binary(body: bytes, elements, order):
 
 if __name__ == "__main__":  # python -m diffgz.meshes FILE: what was read
     m = load_mesh(sys.argv[1])
-    print(
-        f"{len(m.positions)} triangles, normals {'computed (area-weighted)' if m.computed_normals else 'from the file'}"
-    )
+    normals = "computed (area-weighted)" if m.computed_normals else "from the file"
+    print(f"{len(m.positions)} triangles, normals {normals}")

@@ -10,9 +10,9 @@
 With no scene, ``fit`` runs the built-in demo: the package's torus scene against its own
 8-bit render, from kd=0.3, ks=0.8, ka=0.3, spec=5. --init defaults to the scene's own
 values. Errors print one line and exit 1 for bad input (a file), 2 for bad arguments (an
-unknown name or a malformed value). A fit that did not converge (stopped at max steps, held by a bound, an
-rmse far above the targets' quantisation noise, a degenerate corner) still writes its
-result, says why, and exits 3. Beside result.json it writes result.render.png,
+unknown name or a malformed value). A fit that did not converge (stopped at max steps, held
+by a bound, an rmse far above the targets' quantisation noise, a degenerate corner) still
+writes its result, says why, and exits 3. Beside result.json it writes result.render.png,
 result.residual.png and result.scene.json (the input scene with the fitted values).
 """
 

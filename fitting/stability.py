@@ -99,7 +99,8 @@ def stiff_fits(progress: bool = False) -> list[StiffFit]:
     done = Progress(len(cases), "fits")
     if progress:
         print(
-            f"\nstiff fits (torus, 64x64 unless named, hard mode, LM, float32)\n{'case':<40} {'rel err':>9} {'iters':>5} {'wall s':>7}  result"
+            "\nstiff fits (torus, 64x64 unless named, hard mode, LM, float32)\n"
+            f"{'case':<40} {'rel err':>9} {'iters':>5} {'wall s':>7}  result"
         )
     for name, scene, fit, init, opts in cases:
         target = synthetic_target(scene, **opts)
@@ -122,7 +123,8 @@ def stiff_fits(progress: bool = False) -> list[StiffFit]:
         out.append(s)
         if progress:
             print(
-                f"{name:<40} {s.relative_error:>9.2e} {s.iterations:>5} {s.wall_s:>7.3f}  {s.message}  {done.step()}"
+                f"{name:<40} {s.relative_error:>9.2e} {s.iterations:>5} {s.wall_s:>7.3f}  "
+                f"{s.message}  {done.step()}"
             )
     return out
 

@@ -27,8 +27,8 @@ class Bins(eqx.Module):
     Pair p belongs to the triangle whose cumulative tile count ``ends`` first exceeds p; its
     tiles run row by row over ``tile_span`` from ``tile_lo``. Only the pixels of a tile inside
     the triangle's box (``box_lo`` to ``box_hi``) are its fragments: a pixel centre outside
-    the box cannot be inside the triangle, and rounding must not say otherwise. Triangles that draw nothing
-    (behind the eye, zero area, off screen, not finite) have no tiles.
+    the box cannot be inside the triangle, and rounding must not say otherwise. Triangles that
+    draw nothing (behind the eye, zero area, off screen, not finite) have no tiles.
     """
 
     x: Array  # (T, 3) screen x of the vertices

@@ -242,7 +242,8 @@ if available:
         """soft.select_soft's candidates, one triangle at a time: best_tri (H * W, K + 1)
         gets, per pixel, the K + 1 triangles of largest selection key, best first (keys
         quantised as select_top packs them when ``packed``; ties to the earlier one). The
-        terms are coverage.soft_terms, coverage.inverse_depth and coverage.selection_key, written out."""
+        terms are coverage.soft_terms, coverage.inverse_depth and coverage.selection_key,
+        written out."""
         zero, one, two = offsets[0], offsets[1], offsets[2]
         c6, c15, c10 = offsets[6], offsets[15], offsets[10]
         n_pix, slots = best_tri.shape
