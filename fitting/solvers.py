@@ -166,7 +166,7 @@ def solve(
     iterations; analysis_s what follows them (standard errors, identifiability, the checks
     behind "converged"). A least-squares solver's standard errors use the Jacobian its state
     holds at the last accepted step (the linear part of its ``jax.linearize``), so the
-    residual is not compiled a third time.
+    residual is not compiled again for them.
     History entries: iter, time_s (since the first iteration), loss, rmse, params (named
     and nested as ``FitResult.params``), q (the solver's coordinates, ``params`` module).
     scale: the solver steps in u * scale (default 1: u itself), so that a damped step (LM's
@@ -240,10 +240,13 @@ def solve(
         *state, loss0 = state
     step_c = kept("fit-step", step_arrays, u0, state, data)
     n_state = len(state)
+
+    def unpacked(out):  # the step program's outputs: u, state, done, code, loss, q
+        return out[0], out[1 : 1 + n_state], *out[1 + n_state :]
+
     state_at_u = None  # the solver's state at u, once a step has been taken
     if evaluates_first:  # (u stays u0; the state now holds the residual there)
-        out = step_c(u0, state, data)
-        state, loss0 = out[1 : 1 + n_state], out[3 + n_state]
+        _, state, _, _, loss0, _ = unpacked(step_c(u0, state, data))
         state_at_u = state if math.isfinite(float(loss0)) else None
     report, finish = _progress(progress, max_steps)
     n_res = problem.n_residuals
@@ -262,8 +265,7 @@ def solve(
     q_at_u = None  # q of the last accepted step's u, as its program computed it
     try:
         for it in range(1, max_steps + 1):
-            out = step_c(u, state, data)
-            u_new, state, (done, code, loss, q) = out[0], out[1 : 1 + n_state], out[1 + n_state :]
+            u_new, state, done, code, loss, q = unpacked(step_c(u, state, data))
             loss = float(loss)
             elapsed = time.perf_counter() - t_start
             if not math.isfinite(loss) or not np.all(np.isfinite(np.asarray(u_new))):
