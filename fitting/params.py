@@ -20,6 +20,7 @@ import dataclasses
 import math
 import types
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -162,6 +163,11 @@ class ParamSpec:
     def q_of_u(self, u):
         parts = zip(self.fields, self._split(u).values())
         return jnp.concatenate([f.type.bijector.to_q(part) for f, part in parts])
+
+    def dq_du(self, u):
+        """dq/du at u, one value a component (traceable): the bijectors act elementwise, so
+        the Jacobian is diagonal, and one jvp with a tangent of ones gives that diagonal."""
+        return jax.jvp(self.q_of_u, (u,), (jnp.ones_like(u),))[1]
 
     def u_of_q(self, q) -> np.ndarray:
         q = np.asarray(q, float)

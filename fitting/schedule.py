@@ -189,13 +189,11 @@ def hard_fit(problem, q, noise: float | None, renders=None) -> tuple[float, floa
 
 def jacobian_scale(problem, q) -> np.ndarray:
     """|d r / d u_j| at q (1 where a column is 0): ``solve``'s scale for this problem."""
-    import jax
     import jax.numpy as jnp
 
     J, _ = jacobian(problem, q)
     u = jnp.asarray(problem.spec.u_of_q(q), problem.data.targets[0].dtype)
-    # The bijectors act elementwise: dq/du is diagonal.
-    dq_du = np.diag(np.asarray(jax.jacfwd(problem.spec.q_of_u)(u), np.float64))
+    dq_du = np.asarray(problem.spec.dq_du(u), np.float64)
     norms = np.linalg.norm(J, axis=0) * np.abs(dq_du)
     return np.where(np.isfinite(norms) & (norms > 0), norms, 1.0)
 

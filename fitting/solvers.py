@@ -226,11 +226,10 @@ def solve(
 
     def linearised(u, arrays, d):
         # A least-squares state holds the residual and its linearisation (jax.linearize) at
-        # the accepted u: J in u from the linear part alone, and dq/du (diagonal: the
-        # bijectors act elementwise), without tracing the residual again.
+        # the accepted u: J in u from the linear part alone, and dq/du, without tracing the
+        # residual again.
         info = state_of(u, arrays, d).f_info
-        _, dq_du = jax.jvp(spec.q_of_u, (u / d[1],), (jnp.ones_like(u),))
-        return info.jac.as_matrix(), info.residual, dq_du
+        return info.jac.as_matrix(), info.residual, spec.dq_du(u / d[1])
 
     # Compiled programs of flat arrays, traced once per problem shape (``diffgz.programs``:
     # a second run of the same fit reads them back instead of tracing the renderer again).
