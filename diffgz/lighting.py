@@ -78,7 +78,8 @@ def lighting(
             specular.append(weigh(safe_pow(RE, spec)))
     if diffuse:
         # Per-light terms once into memory: the three channels below would each redo them.
-        terms = materialized(jnp.stack(diffuse + specular, axis=-1))
+        # The predicate tests N's first value (``materialized``'s key): in memory already.
+        terms = materialized(jnp.stack(diffuse + specular, axis=-1), key=Nx)
         n = len(diffuse)
         diffuse = [terms[..., l] for l in range(n)]
         specular = [terms[..., n + l] for l in range(len(specular))]

@@ -198,8 +198,13 @@ def _shade(fragments: Fragments, scene: Scene) -> jax.Array:
         fragment_colors = interpolate(shade_vertices(N, *light), fragments)
     else:
         # Materialised: XLA would redo the gather and normalisation in every light and channel.
+        # Soft fragments' predicate tests an input (``materialized``'s key), which spares the
+        # smooth normalisation's branch an array of its own; hard ones keep the first normal,
+        # with which the course's images were frozen bit for bit (the other fuses N / |N|
+        # differently, and moves the last bit of some pixels).
         N_pixel = renormalize(interpolate_channels(N, fragments), fragments.sign_width)
-        N_pixel = materialized(jnp.stack(N_pixel, axis=-1))
+        key = None if fragments.sign_width is None else fragments.bary
+        N_pixel = materialized(jnp.stack(N_pixel, axis=-1), key=key)
         fragment_colors = shade_vertices(N_pixel, *light)
     return compose(fragment_colors, fragments, background)
 

@@ -93,7 +93,7 @@ def safe_sqrt(x):
     return jnp.where(positive, jnp.sqrt(jnp.where(positive, x, 1)), 0)
 
 
-def materialized(values):
+def materialized(values, key=None):
     """``values`` (a pytree of arrays), computed once into memory before the gathers and
     scatters that read it.
 
@@ -105,11 +105,18 @@ def materialized(values):
     when the first floating value is NaN, and then every floating result is NaN; with no
     floating leaf, when the first integer is -1 (which XLA cannot fold away), and then the
     values are returned as they are.
+
+    key: an array whose first value the predicate tests instead (NaN, or -1 for integers:
+    every floating result NaN). The predicate's fusion needs that one value; where it is the
+    first of ``values``, XLA keeps the costly terms that value is made of as arrays of
+    their own, to share them between the predicate and ``values`` (the smoothed sign rule's
+    divisions, in shading): an input, or an array already in memory, costs nothing.
     """
     leaves = jax.tree_util.tree_leaves(values)
     floats = [a for a in leaves if jnp.issubdtype(a.dtype, jnp.floating)]
-    first = (floats or leaves)[0].reshape(-1)[0]
-    keep = first == first if floats else first != -1
+    first = (floats or leaves)[0] if key is None else jnp.asarray(key)
+    first = first.reshape(-1)[0]
+    keep = first == first if jnp.issubdtype(first.dtype, jnp.floating) else first != -1
 
     def poisoned(v):
         return jax.tree_util.tree_map(

@@ -4,6 +4,8 @@ here."""
 
 from __future__ import annotations
 
+import functools
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -186,7 +188,8 @@ def test_materialized_and_materialized_gradient_change_no_value_or_derivative():
 
     x = jnp.linspace(-1.0, 2.0, 7)
     plain = lambda x: f(x, lambda v: v)  # noqa: E731
-    for barrier in (materialized, materialized_gradient):
+    keyed = functools.partial(materialized, key=x)  # the predicate tests x[0] instead
+    for barrier in (materialized, keyed, materialized_gradient):
         g = lambda x: f(x, barrier)  # noqa: E731
         assert float(g(x)) == float(plain(x))
         np.testing.assert_allclose(
@@ -196,6 +199,11 @@ def test_materialized_and_materialized_gradient_change_no_value_or_derivative():
             np.asarray(jax.jacfwd(g)(x)), np.asarray(jax.jacfwd(plain)(x)), rtol=1e-6
         )
         assert np.isnan(float(jax.jit(g)(x.at[0].set(jnp.nan))))
+    # With a key, NaN there (and only there) makes every floating result NaN.
+    poisoned = materialized((x, x > 0), key=x.at[3].set(jnp.nan).at[0].set(jnp.nan))
+    assert np.all(np.isnan(np.asarray(poisoned[0]))) and poisoned[1].dtype == jnp.bool_
+    clean = materialized((x.at[0].set(jnp.nan), x > 0), key=x)
+    np.testing.assert_array_equal(np.asarray(clean[0])[1:], np.asarray(x)[1:])
 
 
 @pytest.mark.slow
