@@ -4,12 +4,13 @@ against an earlier checkout's diffgz (``bench/_before_after_worker.py``)."""
 
 from __future__ import annotations
 
+import importlib
+
 import equinox as eqx
 import jax
 import jax.numpy as jnp
 
 import diffgz
-from diffgz.scene import material
 
 
 def shading_leaves(s):
@@ -20,12 +21,15 @@ def with_shading(s, p):
     return eqx.tree_at(shading_leaves, s, p)
 
 
-def cost_rows(scene, soft: dict) -> list:
+def cost_rows(scene, soft: dict, package=diffgz) -> list:
     """[(label, fn, args)]: hard and soft render(), with and without Ks, the soft render's
     gradients, and re-shading fixed hard and soft rasters listed by ``diffgz.compact``.
-    soft: rasterize's sigma, gamma and K."""
+    soft: rasterize's sigma, gamma and K; package: the diffgz to run (``bench.before_after``
+    imports an earlier one under another name)."""
+    diffgz = package
     m = scene.material
     # material() leaves an all-zero Ks out (ks = None): the scene pays nothing for it.
+    material = importlib.import_module(f"{diffgz.__name__}.scene").material
     no_spec = eqx.tree_at(lambda s: s.material, scene, material(m.ka, m.kd, [0, 0, 0], m.spec))
 
     def hard_render(s):

@@ -2,6 +2,7 @@
 
     python -m bench.before_after REV               # 256x256, 3 rounds of each side
     python -m bench.before_after REV --size 512 --rounds 5
+    python -m bench.before_after REV --in-process  # both in one process, 100 rounds
 
 REV is checked out in a temporary git worktree. Each round runs one process for REV and one
 for this tree, alternately, so that the machine's drift over the run falls on both sides
@@ -16,17 +17,29 @@ worktree cannot be made.
 On the 2-core machine the same code varies by up to 1.8 times from one process to the next
 (an A/A run, HEAD against itself, 2026-12-18: hard render() 0.90 to 1.81 ms at 32x32): read
 the ranges, and take a ratio within them as no change.
+
+--in-process runs both sides in this process instead, their calls interleaved one of each
+per round, so that the machine's state falls on both alike: REV's diffgz is copied out of
+git (``git archive``) and imported as ``diffgz_before`` (its absolute imports and its CPU
+kernels' FFI names renamed to match). That needs REV's kernels to be FFI targets (since
+the raster package's kernels, 2026-12-16); the compile column is then each side's first
+call in this process.
 """
 
 from __future__ import annotations
 
 import argparse
 import functools
+import importlib
+import io
 import json
 import os
+import re
 import subprocess
 import sys
+import tarfile
 import tempfile
+import time
 from pathlib import Path
 
 import numpy as np
@@ -62,10 +75,16 @@ def main(argv=None) -> int:
     parser.add_argument("--size", type=int, default=256, help="image width and height (256)")
     parser.add_argument("--rounds", type=int, default=3, help="processes of each side (3)")
     parser.add_argument("--repeats", type=int, default=20, help="warm calls a row a process (20)")
+    parser.add_argument("--in-process", action="store_true",
+                        help="both sides in this process, interleaved (--repeats rounds, 100)")  # fmt: skip
     args = parser.parse_args(argv)
     git = functools.partial(subprocess.run, cwd=ROOT, capture_output=True, text=True)
     head = git(["git", "rev-parse", "--short", "HEAD"]).stdout.strip()
     scene_file = _scene_file()
+    if args.in_process:
+        if "--repeats" not in (argv if argv is not None else sys.argv):
+            args.repeats = 100
+        return _in_process(args, head, scene_file)
     with tempfile.TemporaryDirectory() as tmp:
         before = Path(tmp) / "before"
         made = git(["git", "worktree", "add", "--detach", str(before), args.rev])
@@ -83,6 +102,97 @@ def main(argv=None) -> int:
             git(["git", "worktree", "remove", "--force", str(before)])
     _table(args, head, scene_file, runs)
     return 0
+
+
+BEFORE = "diffgz_before"  # the name REV's diffgz is imported under (--in-process)
+
+
+def _importable_copy(rev: str, where: Path) -> str:
+    """REV's diffgz copied out of git into ``where`` as the package BEFORE, its absolute
+    imports and its FFI target names renamed, so that it loads beside this tree's diffgz.
+    Returns an error message, or "" where it worked."""
+    made = subprocess.run(["git", "archive", rev, "diffgz"], cwd=ROOT, capture_output=True)
+    if made.returncode != 0:
+        return f"cannot read {rev}: {made.stderr.decode(errors='replace').strip()}"
+    with tarfile.open(fileobj=io.BytesIO(made.stdout)) as archive:
+        archive.extractall(where, filter="data")
+    package = where / BEFORE
+    (where / "diffgz").rename(package)
+    for path in package.rglob("*.py"):
+        text = path.read_text()
+        text = re.sub(r"\b(from|import) diffgz\b", rf"\1 {BEFORE}", text)
+        text = re.sub(r"""(f?["'])diffgz_""", rf"\1{BEFORE}_", text)  # the FFI targets
+        path.write_text(text)
+    return ""
+
+
+def _in_process(args, head, scene_file) -> int:
+    import diffgz
+
+    from bench._cost_rows import cost_rows
+
+    with tempfile.TemporaryDirectory() as tmp:
+        failed = _importable_copy(args.rev, Path(tmp))
+        if failed:
+            print(f"before_after: {failed}", file=sys.stderr)
+            return 1
+        sys.path.insert(0, tmp)
+        try:
+            before = importlib.import_module(BEFORE)
+            tables = {}
+            for side, package in (("before", before), ("after", diffgz)):
+                if scene_file:
+                    scene = package.load_scene(scene_file)
+                else:
+                    scene = importlib.import_module(f"{package.__name__}.presets").default_scene()
+                scene = scene.replace(width=args.size, height=args.size)
+                tables[side] = cost_rows(scene, dict(sigma=SIGMA, gamma=GAMMA, K=K), package)
+        finally:
+            sys.path.remove(tmp)
+        pairs = [[(_jitted(fn), a) for _, fn, a in pair] for pair in zip(*tables.values())]
+        times = _alternated(pairs, args.repeats)
+    from bench._common import machine
+
+    name = Path(scene_file).stem if scene_file else "torus"
+    print(f"before: {args.rev}, after: {head} (this tree, uncommitted changes included); {name} at "
+          f"{args.size}x{args.size}, float32, soft sigma {SIGMA} px, gamma {GAMMA}, K {K}; "
+          f"{machine()}; one process, medians of {args.repeats} rounds, the two sides' calls "
+          f"interleaved, in turn first")  # fmt: skip
+    header = f"{'':<41} {'before ms':>9} {'after ms':>9} {'after/before':>12} {'first call s':>13}"
+    print(header + "\n" + "-" * len(header))
+    for i, (label, _, _) in enumerate(tables["after"]):
+        (fb, b), (fa, a) = times[2 * i], times[2 * i + 1]
+        print(f"{label:<41} {b * 1e3:>9.2f} {a * 1e3:>9.2f} {a / b:>12.2f} "
+              f"{fb:>6.1f},{fa:>6.1f}")  # fmt: skip
+    return 0
+
+
+def _alternated(pairs, rounds):
+    """[(first-call s, median warm s)] for each side of each pair of calls [(fn, args)] x 2,
+    flattened: every round runs each pair, the before side first in even rounds and the
+    after side first in odd ones, so that neither side always runs second."""
+    import jax
+
+    first, warm = [], [[] for _ in range(2 * len(pairs))]
+    for pair in pairs:
+        for fn, a in pair:
+            t0 = time.perf_counter()
+            jax.block_until_ready(fn(*a))
+            first.append(time.perf_counter() - t0)
+    for r in range(rounds):
+        for i, pair in enumerate(pairs):
+            for side in (0, 1) if r % 2 == 0 else (1, 0):
+                fn, a = pair[side]
+                t0 = time.perf_counter()
+                jax.block_until_ready(fn(*a))
+                warm[2 * i + side].append(time.perf_counter() - t0)
+    return [(f, float(np.median(w))) for f, w in zip(first, warm)]
+
+
+def _jitted(fn):
+    import equinox as eqx
+
+    return eqx.filter_jit(fn)
 
 
 def _table(args, head, scene_file, runs):
