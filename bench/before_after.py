@@ -75,8 +75,11 @@ def main(argv=None) -> int:
     parser.add_argument("--size", type=int, default=256, help="image width and height (256)")
     parser.add_argument("--rounds", type=int, default=3, help="processes of each side (3)")
     parser.add_argument("--repeats", type=int, default=20, help="warm calls a row a process (20)")
-    parser.add_argument("--in-process", action="store_true",
-                        help="both sides in this process, interleaved (--repeats rounds, 100)")  # fmt: skip
+    parser.add_argument(
+        "--in-process",
+        action="store_true",
+        help="both sides in this process, interleaved (--repeats rounds, 100)",
+    )
     args = parser.parse_args(argv)
     git = functools.partial(subprocess.run, cwd=ROOT, capture_output=True, text=True)
     head = git(["git", "rev-parse", "--short", "HEAD"]).stdout.strip()
@@ -89,8 +92,9 @@ def main(argv=None) -> int:
         before = Path(tmp) / "before"
         made = git(["git", "worktree", "add", "--detach", str(before), args.rev])
         if made.returncode != 0:
-            print(f"before_after: cannot check out {args.rev}: {made.stderr.strip()}",
-                  file=sys.stderr)  # fmt: skip
+            print(
+                f"before_after: cannot check out {args.rev}: {made.stderr.strip()}", file=sys.stderr
+            )
             return 1
         try:
             runs = {"before": [], "after": []}
@@ -154,10 +158,12 @@ def _in_process(args, head, scene_file) -> int:
     from bench._common import machine
 
     name = Path(scene_file).stem if scene_file else "torus"
-    print(f"before: {args.rev}, after: {head} (this tree, uncommitted changes included); {name} at "
-          f"{args.size}x{args.size}, float32, soft sigma {SIGMA} px, gamma {GAMMA}, K {K}; "
-          f"{machine()}; one process, medians of {args.repeats} rounds, the two sides' calls "
-          f"interleaved, in turn first")  # fmt: skip
+    print(
+        f"before: {args.rev}, after: {head} (this tree, uncommitted changes included); {name} at "
+        f"{args.size}x{args.size}, float32, soft sigma {SIGMA} px, gamma {GAMMA}, K {K}; "
+        f"{machine()}; one process, medians of {args.repeats} rounds, the two sides' calls "
+        f"interleaved, in turn first"
+    )
     header = f"{'':<41} {'before ms':>9} {'after ms':>9} {'after/before':>12} {'first call s':>13}"
     print(header + "\n" + "-" * len(header))
     for i, (label, _, _) in enumerate(tables["after"]):
@@ -201,10 +207,12 @@ def _table(args, head, scene_file, runs):
     from bench._common import machine
 
     name = Path(scene_file).stem if scene_file else "torus"
-    print(f"before: {args.rev}, after: {head} (this tree, uncommitted changes included); {name} at "
-          f"{args.size}x{args.size}, float32, soft sigma {SIGMA} px, gamma {GAMMA}, K {K}; "
-          f"{machine()}; medians over {args.rounds} alternating processes a side, each the "
-          f"median of {args.repeats} warm calls")  # fmt: skip
+    print(
+        f"before: {args.rev}, after: {head} (this tree, uncommitted changes included); {name} at "
+        f"{args.size}x{args.size}, float32, soft sigma {SIGMA} px, gamma {GAMMA}, K {K}; "
+        f"{machine()}; medians over {args.rounds} alternating processes a side, each the "
+        f"median of {args.repeats} warm calls"
+    )
     header = (f"{'':<41} {'before ms':>9} {'(range)':>13} {'after ms':>9} {'(range)':>13} "
               f"{'after/before':>12} {'compile s':>11}")  # fmt: skip
     print(header + "\n" + "-" * len(header))

@@ -34,8 +34,16 @@ def numpy_inputs(scene):
     screen, in_front = screen_space(scene)
     front = np.asarray(in_front)
     m = scene.material
-    return dict(screen=f(screen)[front], normals=f(image_normals(scene))[front], L=f(scene.lights.direction),
-                Le=f(scene.lights.color), Ia=f(scene.ambient), ka=f(m.ka), W=scene.width, H=scene.height)  # fmt: skip
+    return dict(
+        screen=f(screen)[front],
+        normals=f(image_normals(scene))[front],
+        L=f(scene.lights.direction),
+        Le=f(scene.lights.color),
+        Ia=f(scene.ambient),
+        ka=f(m.ka),
+        W=scene.width,
+        H=scene.height,
+    )
 
 
 def numpy_raster(screen, normals, L, Le, Ia, ka, W, H):
@@ -53,8 +61,16 @@ def numpy_raster(screen, normals, L, Le, Ia, ka, W, H):
     px = (lo_x[t] + q % nx[t]).astype(np.float32)
     py = (lo_y[t] + q // nx[t]).astype(np.float32)
     X, Y = x[t], y[t]
-    b = np.stack([(X[:, j] - X[:, i]) * (py - Y[:, i]) - (Y[:, j] - Y[:, i]) * (px - X[:, i])
-                  for i, j in ((1, 2), (2, 0), (0, 1))], axis=1) / area2[t, None]  # fmt: skip
+    b = (
+        np.stack(
+            [
+                (X[:, j] - X[:, i]) * (py - Y[:, i]) - (Y[:, j] - Y[:, i]) * (px - X[:, i])
+                for i, j in ((1, 2), (2, 0), (0, 1))
+            ],
+            axis=1,
+        )
+        / area2[t, None]
+    )
     inside = np.all(b >= 0, axis=1)
     t, b, pix = t[inside], b[inside], (py * W + px).astype(np.int64)[inside]
     depth = np.einsum("fk,fk->f", b, z[t])
@@ -108,8 +124,11 @@ def diffgz_calls(scene, target):
         return jax.value_and_grad(loss, argnums=(0, 1))(s.material.kd, s.material.ks)
 
     jit = jax.jit  # what a user writes; a scene is a pytree
-    return {(mode, kind): (jit(lambda s, m=mode, f=f: f(s, m)), (scene,))
-            for mode in ("hard", "soft") for kind, f in (("fwd", fwd), ("grad", value_and_grad))}  # fmt: skip
+    return {
+        (mode, kind): (jit(lambda s, m=mode, f=f: f(s, m)), (scene,))
+        for mode in ("hard", "soft")
+        for kind, f in (("fwd", fwd), ("grad", value_and_grad))
+    }
 
 
 def run(n_lat, n_lon, repeats):
@@ -122,8 +141,10 @@ def run(n_lat, n_lon, repeats):
     ours = np.asarray(diffgz.render(scene))
     mine = numpy_render(inputs, kd, ks, spec)[0]
     agree = float(np.mean(np.abs(mine - ours).max(-1) < 1e-4))
-    calls = {("numpy", "fwd"): (lambda: numpy_render(inputs, kd, ks, spec), ()),
-             ("numpy", "grad"): (lambda: numpy_value_and_grad(inputs, kd, ks, spec, np_target), ())}  # fmt: skip
+    calls = {
+        ("numpy", "fwd"): (lambda: numpy_render(inputs, kd, ks, spec), ()),
+        ("numpy", "grad"): (lambda: numpy_value_and_grad(inputs, kd, ks, spec, np_target), ()),
+    }
     calls.update(diffgz_calls(scene, target))
     times = timed_side_by_side(list(calls.values()), repeats)
     _, (g_kd, g_ks) = calls[("hard", "grad")][0](scene)
@@ -150,8 +171,10 @@ def main():
             compile_s = "" if who == "numpy" else f"{fwd[0]:.1f}/{grad[0]:.1f}"
             print(f"{T:>9} {label:<14} {fwd[1] * 1e3:>8.2f} {base['fwd'] / fwd[1]:>8.1f} "
                   f"{grad[1] * 1e3:>8.2f} {base['grad'] / grad[1]:>8.1f} {compile_s:>10}")  # fmt: skip
-        print(f"{'':>9} numpy against diffgz hard: {agree:.2%} of pixels within 1e-4; "
-              f"gradient in Kd, Ks within {grad_err:.1e} (relative)")  # fmt: skip
+        print(
+            f"{'':>9} numpy against diffgz hard: {agree:.2%} of pixels within 1e-4; "
+            f"gradient in Kd, Ks within {grad_err:.1e} (relative)"
+        )
 
 
 if __name__ == "__main__":

@@ -116,8 +116,10 @@ def main():
 
     import diffgz
 
-    print(f"diffgz at scale: the torus, float32, {os.cpu_count()} cores, JAX {jax.__version__}; "
-          f"warm seconds, peak resident MB")  # fmt: skip
+    print(
+        f"diffgz at scale: the torus, float32, {os.cpu_count()} cores, JAX {jax.__version__}; "
+        f"warm seconds, peak resident MB"
+    )
     checkouts = [("this", None)] + ([(str(args.against), args.against)] if args.against else [])
     print("this: " + str(Path(diffgz.__file__).parent.parent))
     header = f"{'checkout':<10} {'triangles':>9} {'size':>5} " + " ".join(
@@ -134,16 +136,22 @@ def main():
                 if "error" in r:
                     print(f"{label[:10]:<10} {triangles:>9} {size:>5} failed: {r['error']}")
                     continue
-                cells = " ".join(f"{r[row][1]:>11.3f}" if isinstance(r[row], list) else f"{'failed':>11}"
-                                 for row in ROWS)  # fmt: skip
+                cells = " ".join(
+                    f"{r[row][1]:>11.3f}" if isinstance(r[row], list) else f"{'failed':>11}"
+                    for row in ROWS
+                )
                 print(
-                    f"{label[:10]:<10} {triangles:>9} {size:>5} {cells} {r['peak_mb']:>8.0f} {r['base_mb']:>8.0f}"
+                    f"{label[:10]:<10} {triangles:>9} {size:>5} {cells} {r['peak_mb']:>8.0f} "
+                    f"{r['base_mb']:>8.0f}"
                 )
             if len(results) == 2 and not any("error" in r for _, r in results):
                 (_, new), (old_label, old) = results
-                ratios = " ".join(f"{old[row][1] / new[row][1]:>10.2f}x"
-                                  if isinstance(old[row], list) and isinstance(new[row], list) else f"{'':>11}"
-                                  for row in ROWS)  # fmt: skip
+                ratios = " ".join(
+                    f"{old[row][1] / new[row][1]:>10.2f}x"
+                    if isinstance(old[row], list) and isinstance(new[row], list)
+                    else f"{'':>11}"
+                    for row in ROWS
+                )
                 print(f"{'speed-up':<10} {triangles:>9} {size:>5} {ratios}")
                 for row in ROWS:
                     if not isinstance(old[row], list):

@@ -93,8 +93,9 @@ def k_table(repeats):
                 shading_leaves(s)
             )
 
-        (cf, wf), (cg, wg) = timed_side_by_side([(eqx.filter_jit(fwd), (scene,)), (eqx.filter_jit(grad), (scene,))],
-                                                repeats)  # fmt: skip
+        (cf, wf), (cg, wg) = timed_side_by_side(
+            [(eqx.filter_jit(fwd), (scene,)), (eqx.filter_jit(grad), (scene,))], repeats
+        )
         truncated = int(diffgz.rasterize(scene, "soft", sigma=SIGMA, gamma=GAMMA, K=k).truncated)
         rows.append((k, cf, wf * 1e3, cg, wg * 1e3, peak_mb(grad, scene), truncated))
     return rows
@@ -115,7 +116,8 @@ def main():
         for label, c, w, mb in results:
             print(f"{label:<40} {c:>9.2f} {w:>9.2f} {w / hard_ms:>7.2f} {mb:>8.1f}")
     print(
-        f"\nK at 256x256 (sigma {SIGMA}, gamma {GAMMA}): first call (compiling) and warm, render and its material gradient"
+        f"\nK at 256x256 (sigma {SIGMA}, gamma {GAMMA}): first call (compiling) and warm, render "
+        "and its material gradient"
     )
     header = f"{'K':>3} {'fwd first s':>11} {'fwd ms':>8} {'grad first s':>12} {'grad ms':>8} {'grad peak MB':>12} {'px over K':>10}"
     print(header + "\n" + "-" * len(header))

@@ -38,8 +38,12 @@ def main():
 
     p = (scene.material, scene.lights)
     grad = jax.jit(jax.grad(loss))
-    calls = [(diffgz.shade, (smoothed, scene)), (diffgz.shade, (rule, scene)),
-             (grad, (p, smoothed)), (grad, (p, rule))]  # fmt: skip
+    calls = [
+        (diffgz.shade, (smoothed, scene)),
+        (diffgz.shade, (rule, scene)),
+        (grad, (p, smoothed)),
+        (grad, (p, rule)),
+    ]
     (_, fs), (_, fr), (_, gs), (_, gr) = timed_side_by_side(calls, rounds)
     print(f"soft re-shade, smoothed sign rule against the rule, float32, {machine()}")
     print(f"scene: {name}, 256x256, {smoothed.tri.shape[0]} rows; medians of {rounds} rounds")

@@ -76,8 +76,11 @@ def package_version() -> str:
 def common_options() -> argparse.ArgumentParser:
     """Options every command of both command lines takes (argparse parents)."""
     common = argparse.ArgumentParser(add_help=False)
-    common.add_argument("--no-cache", action="store_true",
-                        help="do not keep compiled programs on disk (also: DIFFGZ_CACHE=0); see diffgz.cache")  # fmt: skip
+    common.add_argument(
+        "--no-cache",
+        action="store_true",
+        help="do not keep compiled programs on disk (also: DIFFGZ_CACHE=0); see diffgz.cache",
+    )
     return common
 
 

@@ -102,7 +102,8 @@ def cases() -> list[Case]:
         if s == 0:
             c.exclude, c.note = (
                 ("spec",),
-                "0^0 = 1 (powf): where R.E = 0 the term jumps from 1 at s = 0 to 0 for s > 0; d/ds there is 0",
+                "0^0 = 1 (powf): where R.E = 0 the term jumps from 1 at s = 0 to 0 for s > 0; "
+                "d/ds there is 0",
             )
         out.append(c)
     one = _flat_normals([0.0, 0.0, -1.0])
@@ -119,7 +120,8 @@ def cases() -> list[Case]:
         if v == 0:
             c.exclude, c.note = (
                 ("light_dir",),
-                "sign rule boundary: the light adds nothing at N.L = 0 and its gradient in N and L is 0",
+                "sign rule boundary: the light adds nothing at N.L = 0 and its gradient in N and "
+                "L is 0",
             )
         out.append(c)
     for v, label in ((1e-7, "+1e-7"), (-1e-7, "-1e-7"), (0.0, "0 exactly")):

@@ -94,8 +94,10 @@ def compact(scene, mode: str = "hard", **soft):
 def _strong(leaves) -> list:
     """The leaves with weak types made strong (a traced scalar is weak, the same value read
     back from an exported program is not): one key and one compiled program for both."""
-    return [jax.lax.convert_element_type(a, a.dtype) if getattr(a, "weak_type", False) else a
-            for a in leaves]  # fmt: skip
+    return [
+        jax.lax.convert_element_type(a, a.dtype) if getattr(a, "weak_type", False) else a
+        for a in leaves
+    ]
 
 
 def _program(name, flat, leaves, treedef, key, packages):
@@ -118,8 +120,13 @@ def _program(name, flat, leaves, treedef, key, packages):
         if exported is None:  # not exportable (a host callback): run it plainly, and no more tries
             _store(path, {".json": json.dumps({"exportable": False}).encode()})
             return None
-        _store(path, {".jaxexport": bytes(exported.serialize()),
-                      ".json": json.dumps({"ffi_targets": kernel.registered()}).encode()})  # fmt: skip
+        _store(
+            path,
+            {
+                ".jaxexport": bytes(exported.serialize()),
+                ".json": json.dumps({"ffi_targets": kernel.registered()}).encode(),
+            },
+        )
     return jax.jit(exported.call)
 
 

@@ -159,10 +159,20 @@ def default_camera(dtype=jnp.float32) -> Camera:
 _material = material  # the builder's keyword below shadows it
 
 
-def make_scene(mesh: Mesh, *, camera: Camera | dict | None = None, lights: Lights | Sequence = (),
-               ambient=(0.0, 0.0, 0.0), material: Material | dict | None = None, matrices=(),
-               width: int = 256, height: int = 256, interp: str = "flat",
-               background: tuple = DEFAULT_BACKGROUND, dtype=None) -> Scene:  # fmt: skip
+def make_scene(
+    mesh: Mesh,
+    *,
+    camera: Camera | dict | None = None,
+    lights: Lights | Sequence = (),
+    ambient=(0.0, 0.0, 0.0),
+    material: Material | dict | None = None,
+    matrices=(),
+    width: int = 256,
+    height: int = 256,
+    interp: str = "flat",
+    background: tuple = DEFAULT_BACKGROUND,
+    dtype=None,
+) -> Scene:
     """The one scene builder, with the defaults of a scene file (``scene_from_dict``) for
     what is not given.
 
@@ -198,12 +208,24 @@ def make_scene(mesh: Mesh, *, camera: Camera | dict | None = None, lights: Light
         material = _material(m["ka"], m["kd"], m["ks"], m["spec"], dtype)
     matrices, ambient = f(matrices), f(ambient)
     if matrices.size % 16 or ambient.shape != (3,) or lights.direction.shape != lights.color.shape:
-        c.fail("matrices, ambient or lights", f"expected (M, 4, 4) matrices, (3,) ambient and (L, 3) "
-               f"lights, got {matrices.shape}, {ambient.shape} and {lights.direction.shape}, "
-               f"{lights.color.shape}")  # fmt: skip
-    return Scene(mesh=mesh, matrices=matrices.reshape(-1, 4, 4), camera=camera, lights=lights,
-                 ambient=ambient, material=material, width=int(width), height=int(height),
-                 interp=interp, background=background)  # fmt: skip
+        c.fail(
+            "matrices, ambient or lights",
+            f"expected (M, 4, 4) matrices, (3,) ambient and (L, 3) "
+            f"lights, got {matrices.shape}, {ambient.shape} and {lights.direction.shape}, "
+            f"{lights.color.shape}",
+        )
+    return Scene(
+        mesh=mesh,
+        matrices=matrices.reshape(-1, 4, 4),
+        camera=camera,
+        lights=lights,
+        ambient=ambient,
+        material=material,
+        width=int(width),
+        height=int(height),
+        interp=interp,
+        background=background,
+    )
 
 
 # ---------------------------------------------------------------------------- validation
@@ -279,8 +301,12 @@ def scene_from_dict(data, base_dir=".", source="<scene>", dtype=jnp.float32) -> 
         c.fail("mesh", f"{data['mesh']}: expected an {', '.join(MESH_SUFFIXES)} file")
 
     if "camera" in data:
-        cd = c.obj(data["camera"], "camera", ("position", "lookat", "worldup", "fov"),
-                   required=("position", "lookat", "worldup", "fov"))  # fmt: skip
+        cd = c.obj(
+            data["camera"],
+            "camera",
+            ("position", "lookat", "worldup", "fov"),
+            required=("position", "lookat", "worldup", "fov"),
+        )
         position = c.vector(cd["position"], "camera.position")
         lookat = c.vector(cd["lookat"], "camera.lookat")
         worldup = c.vector(cd["worldup"], "camera.worldup")
@@ -300,9 +326,12 @@ def scene_from_dict(data, base_dir=".", source="<scene>", dtype=jnp.float32) -> 
     if not isinstance(matrices, list):
         c.fail("matrices", f"expected a list of 4x4 matrices, got {json.dumps(matrices)}")
     if len(matrices) > MATLEVELS - CAMERA_MATRICES:
-        c.fail("matrices", f"{len(matrices)} matrices overflow the matrix stack of "
-               f"{MATLEVELS} ({CAMERA_MATRICES} camera matrices + at most "
-               f"{MATLEVELS - CAMERA_MATRICES} model matrices)")  # fmt: skip
+        c.fail(
+            "matrices",
+            f"{len(matrices)} matrices overflow the matrix stack of "
+            f"{MATLEVELS} ({CAMERA_MATRICES} camera matrices + at most "
+            f"{MATLEVELS - CAMERA_MATRICES} model matrices)",
+        )
     mats = []
     for k, m in enumerate(matrices):
         if not isinstance(m, list) or len(m) != 4:
@@ -338,8 +367,10 @@ def scene_from_dict(data, base_dir=".", source="<scene>", dtype=jnp.float32) -> 
 
     interp = data.get("interp", "flat")
     if interp not in INTERP_MODES:
-        c.fail("interp", f"expected one of {', '.join(map(repr, INTERP_MODES))}, "
-               f"got {json.dumps(interp)}")  # fmt: skip
+        c.fail(
+            "interp",
+            f"expected one of {', '.join(map(repr, INTERP_MODES))}, got {json.dumps(interp)}",
+        )
     background = data.get("background", list(DEFAULT_BACKGROUND))
     if not isinstance(background, list) or len(background) != 3:
         c.fail("background", f"expected 3 integers in 0..4095, got {json.dumps(background)}")
@@ -374,16 +405,30 @@ def scene_to_dict(scene: Scene, mesh: str) -> dict:
     values = lambda a: np.asarray(a, np.float64).tolist()  # noqa: E731
     m, c = scene.material, scene.camera
     return {
-        "width": scene.width, "height": scene.height, "mesh": str(mesh),
-        "camera": {"position": values(c.position), "lookat": values(c.lookat), "worldup": values(c.worldup),
-                   "fov": float(c.fov)},
+        "width": scene.width,
+        "height": scene.height,
+        "mesh": str(mesh),
+        "camera": {
+            "position": values(c.position),
+            "lookat": values(c.lookat),
+            "worldup": values(c.worldup),
+            "fov": float(c.fov),
+        },
         "matrices": values(scene.matrices),
-        "lights": [{"direction": d, "color": col}
-                   for d, col in zip(values(scene.lights.direction), values(scene.lights.color))],
+        "lights": [
+            {"direction": d, "color": col}
+            for d, col in zip(values(scene.lights.direction), values(scene.lights.color))
+        ],
         "ambient": values(scene.ambient),
-        "material": {"ka": values(m.ka), "kd": values(m.kd), "ks": values(m.ks), "spec": float(m.spec)},
-        "interp": scene.interp, "background": [int(b) for b in scene.background],
-    }  # fmt: skip
+        "material": {
+            "ka": values(m.ka),
+            "kd": values(m.kd),
+            "ks": values(m.ks),
+            "spec": float(m.spec),
+        },
+        "interp": scene.interp,
+        "background": [int(b) for b in scene.background],
+    }
 
 
 def load_scene(path, dtype=jnp.float32) -> Scene:

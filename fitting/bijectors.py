@@ -58,9 +58,15 @@ class Bijector:
     starts: tuple | None = None
 
 
-UNIT = Bijector("unit", jax.nn.sigmoid, lambda q: _logit(np.clip(q, EDGE, 1 - EDGE)),
-                lambda q: (q >= 0) & (q <= 1), "[0, 1]",
-                lambda q: (q < AT_EDGE) | (q > 1 - AT_EDGE), (0.05, 0.95, False))  # fmt: skip
+UNIT = Bijector(
+    "unit",
+    jax.nn.sigmoid,
+    lambda q: _logit(np.clip(q, EDGE, 1 - EDGE)),
+    lambda q: (q >= 0) & (q <= 1),
+    "[0, 1]",
+    lambda q: (q < AT_EDGE) | (q > 1 - AT_EDGE),
+    (0.05, 0.95, False),
+)
 COLOUR = Bijector(
     "colour",
     jax.nn.softplus,
@@ -70,10 +76,21 @@ COLOUR = Bijector(
     lambda q: q < AT_EDGE,
     (0.05, 1.5, False),
 )
-LOG = Bijector("log", jnp.exp, np.log, lambda q: q > 0, "(spec > 0: it is fitted on a log scale)",
-               starts=(1.0, 100.0, True))  # fmt: skip
-FOV = Bijector("fov", lambda u: 180 * jax.nn.sigmoid(u), lambda q: _logit(q / 180),
-               lambda q: (q > 0) & (q < 180), "(0, 180) degrees")  # fmt: skip
+LOG = Bijector(
+    "log",
+    jnp.exp,
+    np.log,
+    lambda q: q > 0,
+    "(spec > 0: it is fitted on a log scale)",
+    starts=(1.0, 100.0, True),
+)
+FOV = Bijector(
+    "fov",
+    lambda u: 180 * jax.nn.sigmoid(u),
+    lambda q: _logit(q / 180),
+    lambda q: (q > 0) & (q < 180),
+    "(0, 180) degrees",
+)
 FREE = Bijector("free", lambda u: u, lambda q: q)
 DIRECTION = Bijector("direction", lambda u: u, lambda q: q)
 PLANE = Bijector("plane", lambda u: u, lambda q: q)
@@ -132,7 +149,9 @@ def plane_offsets(point, eye, camera, label: str) -> np.ndarray:
     ray = np.asarray(point, float) - eye
     along = float(ray @ sight)
     if not along > 1e-12 * max(np.linalg.norm(ray), 1e-300):
-        raise FitError(f"{label}: the lookat does not lie in front of the scene's camera "
-                       "(more than 90 degrees off its line of sight)")  # fmt: skip
+        raise FitError(
+            f"{label}: the lookat does not lie in front of the scene's camera "
+            "(more than 90 degrees off its line of sight)"
+        )
     hit = eye + ray * (float((origin - eye) @ sight) / along) - origin
     return np.asarray([hit @ right, hit @ up])

@@ -188,8 +188,19 @@ def _fit(args) -> int:
             scenes.append(diffgz.load_scene(own, dtype=dtype) if own else scene)
             targets.append(path)
         fit, init = args.fit or DEMO_FIT, args.init
-    problem = build_problem(scenes, targets, fit, init, mode=args.mode, mask=args.mask, gauge=args.gauge,
-                            encoding=args.encoding, sigma=args.sigma, gamma=args.gamma, K=args.K)  # fmt: skip
+    problem = build_problem(
+        scenes,
+        targets,
+        fit,
+        init,
+        mode=args.mode,
+        mask=args.mask,
+        gauge=args.gauge,
+        encoding=args.encoding,
+        sigma=args.sigma,
+        gamma=args.gamma,
+        K=args.K,
+    )
     if schedule is not None and not (args.mode == "soft" and problem.spec.moves_geometry()):
         raise FitArgumentError(
             "--schedule needs --mode soft and a fit that moves the camera (camera, lookat, fov)"
@@ -203,8 +214,11 @@ def _fit(args) -> int:
             f"mask: the foreground ({problem.n_residuals // 3} pixels); --mask all counts the "
             "background too"
         )
-    print(f"fitting {len(problem.q0)} values ({', '.join(problem.spec.names)}) to {problem.n_residuals} residuals, "
-          f"{args.solver}, {args.mode} mode, {np.dtype(dtype).name}; compiling...")  # fmt: skip
+    print(
+        f"fitting {len(problem.q0)} values ({', '.join(problem.spec.names)}) to "
+        f"{problem.n_residuals} residuals, {args.solver}, {args.mode} mode, "
+        f"{np.dtype(dtype).name}; compiling..."
+    )
     t_solve = time.perf_counter()
     if schedule is not None:
         result = solve_schedule(
@@ -224,7 +238,8 @@ def _fit(args) -> int:
         for k, r in enumerate(runs):
             mark = "  <- best" if r is result else ""
             print(
-                f"  start {k}: loss {r.loss:.6e}, rmse {r.rmse:.3e}, {'converged' if r.converged else 'not converged'}{mark}"
+                f"  start {k}: loss {r.loss:.6e}, rmse {r.rmse:.3e}, "
+                f"{'converged' if r.converged else 'not converged'}{mark}"
             )
     t_output = time.perf_counter()
     print(
@@ -240,9 +255,11 @@ def _fit(args) -> int:
                 f"model bias {st['model_bias']:.3e}"
             )
         for c in result.corrections:
-            print(f"  bias correction {c['round']}: {c['iterations']} iterations, "
-                  f"hard rmse {c['hard_rmse']:.3e}" + (f" (expected {c['expected_rmse']:.3e})"
-                                                       if c["expected_rmse"] else ""))  # fmt: skip
+            print(
+                f"  bias correction {c['round']}: {c['iterations']} iterations, "
+                f"hard rmse {c['hard_rmse']:.3e}"
+                + (f" (expected {c['expected_rmse']:.3e})" if c["expected_rmse"] else "")
+            )
         print(result.bias["message"])
     ident = result.identifiability
     print(
@@ -264,18 +281,28 @@ def _fit(args) -> int:
     residual = np.clip(0.5 + RESIDUAL_GAIN * (image - np.asarray(problem.data.targets[0])), 0, 1)
     write_image(residual_path, np.asarray(diffgz.display(residual)))
     scene_path = _write_scene(Path(f"{stem}.scene.json"), problem, result, scenes[0], args.scene)
-    record["images"] = {"render": str(render_path), "residual": str(residual_path),
-                        "render_mode": "hard" if hard else problem.mode,
-                        "residual_encoding": f"0.5 + {RESIDUAL_GAIN} * (render - target)"}  # fmt: skip
+    record["images"] = {
+        "render": str(render_path),
+        "residual": str(residual_path),
+        "render_mode": "hard" if hard else problem.mode,
+        "residual_encoding": f"0.5 + {RESIDUAL_GAIN} * (render - target)",
+    }
     record["scene"] = str(scene_path)
     out.write_text(json.dumps(record, indent=1, allow_nan=False, default=_json_default))
     t_end = time.perf_counter()
-    parts = {"reading and setting up": t_solve - t0, "compiling": sum(r.compile_s for r in runs),
-             "iterating": sum(r.wall_s for r in runs), "analysing": sum(r.analysis_s for r in runs),
-             "writing the results": t_end - t_output}  # fmt: skip
+    parts = {
+        "reading and setting up": t_solve - t0,
+        "compiling": sum(r.compile_s for r in runs),
+        "iterating": sum(r.wall_s for r in runs),
+        "analysing": sum(r.analysis_s for r in runs),
+        "writing the results": t_end - t_output,
+    }
     print(f"wrote {out}, {render_path}, {residual_path}, {scene_path}")
-    print(f"{t_end - t0:.1f} s in all: " + ", ".join(f"{v:.2f} s {k}" for k, v in parts.items())
-          + f"; {cache_summary()}")  # fmt: skip
+    print(
+        f"{t_end - t0:.1f} s in all: "
+        + ", ".join(f"{v:.2f} s {k}" for k, v in parts.items())
+        + f"; {cache_summary()}"
+    )
     if not result.converged:
         print(f"NOT CONVERGED (exit {NOT_CONVERGED}): {result.message}", file=sys.stderr)
         return NOT_CONVERGED
@@ -295,8 +322,11 @@ def _write_scene(path: Path, problem, result, scene, scene_file) -> Path:
 
     fitted = problem.spec.apply(scene, np.asarray(result.q, float))  # host values: no eager JAX
     if scene_file is None:
-        mesh = write_asc(path.with_name(path.name.replace(".scene.json", ".mesh.asc")),
-                         fitted.mesh.positions, fitted.mesh.normals)  # fmt: skip
+        mesh = write_asc(
+            path.with_name(path.name.replace(".scene.json", ".mesh.asc")),
+            fitted.mesh.positions,
+            fitted.mesh.normals,
+        )
     else:
         mesh = Path(scene_file).parent / json.loads(Path(scene_file).read_text())["mesh"]
     relative = os.path.relpath(mesh.resolve(), path.parent.resolve())

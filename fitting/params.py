@@ -117,8 +117,9 @@ def _fmt(q) -> str:
 def host_camera(scene: Scene):
     """The scene's camera as numpy values (host arithmetic: no eager JAX)."""
     c = scene.camera
-    return types.SimpleNamespace(**{k: np.asarray(getattr(c, k), float)
-                                    for k in ("position", "lookat", "worldup", "fov")})  # fmt: skip
+    return types.SimpleNamespace(
+        **{k: np.asarray(getattr(c, k), float) for k in ("position", "lookat", "worldup", "fov")}
+    )
 
 
 def q_to_p(f: Field, q, scene: Scene | None = None):
@@ -250,8 +251,14 @@ def gauge_ambiguities(names: list[str], scene: Scene) -> list[tuple[str, str, st
         if kd_free and ks_free:
             coefficients = "(kd, ks)" if has_spec else "kd"
             trades = "kd" + (", ks" if has_spec else "") + " and every light colour"
-            out.append((trades, "light0",
-                        f"per channel, {coefficients} * a with every light colour / a renders the same image"))  # fmt: skip
+            out.append(
+                (
+                    trades,
+                    "light0",
+                    f"per channel, {coefficients} * a with every light colour / a renders the same "
+                    "image",
+                )
+            )
     if "ka" in names and "ambient" in names:
         out.append(
             ("ka and ambient", "ambient", "per channel only the product ka * ambient is seen")

@@ -85,8 +85,9 @@ class Problem:
         leaves, treedef = jax.tree_util.tree_flatten(args)
         mine = (name, *key, *problem, str(treedef), *(str(jax.typeof(a)) for a in leaves))
         if mine not in self._programs:
-            self._programs[mine] = programs.compiled(name, fn, *args, key=(*key, *problem),
-                                                     packages=(_SOURCE,))  # fmt: skip
+            self._programs[mine] = programs.compiled(
+                name, fn, *args, key=(*key, *problem), packages=(_SOURCE,)
+            )
         return self._programs[mine]
 
     def _image(self, scene, fragments, q, data: Data, mode=None):
@@ -123,11 +124,14 @@ class Problem:
         """This problem at another sigma and gamma (and start q0), sharing its compiled
         programs: only a fit whose raster moves renders at sigma in every step."""
         if self.mode != "soft" or not self.spec.moves_geometry():
-            raise FitArgumentError("a sigma schedule needs a soft-mode fit that moves the camera "
-                                   "(with fixed geometry, fit in hard mode: it is exact)")  # fmt: skip
+            raise FitArgumentError(
+                "a sigma schedule needs a soft-mode fit that moves the camera "
+                "(with fixed geometry, fit in hard mode: it is exact)"
+            )
         dtype = self.data.targets[0].dtype
-        data = dataclasses.replace(self.data, sigma=as_array(sigma, dtype),
-                                   gamma=as_array(gamma, dtype))  # fmt: skip
+        data = dataclasses.replace(
+            self.data, sigma=as_array(sigma, dtype), gamma=as_array(gamma, dtype)
+        )
         q0 = self.q0 if q0 is None else np.asarray(q0, float)
         return dataclasses.replace(self, data=data, sigma=float(sigma), gamma=float(gamma), q0=q0)
 
@@ -205,11 +209,27 @@ def build_problem(
         images.append(as_array(t.image, dtype))
         masks.append(as_array(covered[..., None], dtype))
     dtype = scenes[0].dtype
-    data = Data(tuple(scenes), tuple(frags), tuple(images), tuple(masks),
-                as_array(sigma, dtype), as_array(gamma, dtype))  # fmt: skip
-    return Problem(spec, data, q0, mode, sigma, gamma, K,
-                   tuple(t.source for t in targets), tuple(t.encoding for t in targets),
-                   tuple(t.noise for t in targets), mask)  # fmt: skip
+    data = Data(
+        tuple(scenes),
+        tuple(frags),
+        tuple(images),
+        tuple(masks),
+        as_array(sigma, dtype),
+        as_array(gamma, dtype),
+    )
+    return Problem(
+        spec,
+        data,
+        q0,
+        mode,
+        sigma,
+        gamma,
+        K,
+        tuple(t.source for t in targets),
+        tuple(t.encoding for t in targets),
+        tuple(t.noise for t in targets),
+        mask,
+    )
 
 
 def _drawn(rows, width: int, height: int) -> np.ndarray:

@@ -71,24 +71,42 @@ def run_report(
     )
     print(f"fitting report: {FIT} from {INIT}; float32; {machine}")
     scene_name = None
-    grid = [(size, mode, noise, solver) for size in sizes for mode in modes
-            for noise in noises + (("course",) if _has_course(size, mode) else ()) for solver in solvers]  # fmt: skip
+    grid = [
+        (size, mode, noise, solver)
+        for size in sizes
+        for mode in modes
+        for noise in noises + (("course",) if _has_course(size, mode) else ())
+        for solver in solvers
+    ]
     progress = Progress(len(grid), "fits")
     for size, mode, noise, solver in grid:
         result, scene_name = run_one(size, mode, noise, solver, steps.get(solver))
         h = result.history
         row = {
-            "size": size, "mode": mode, "target": noise, "solver": solver,
-            "compile_s": round(result.compile_s, 3), "wall_s": round(result.wall_s, 4),
-            "iterations": result.iterations, "converged": result.converged,
-            "final_error": h[-1]["param_error"], "final_rmse": h[-1]["rmse"],
-        }  # fmt: skip
+            "size": size,
+            "mode": mode,
+            "target": noise,
+            "solver": solver,
+            "compile_s": round(result.compile_s, 3),
+            "wall_s": round(result.wall_s, 4),
+            "iterations": result.iterations,
+            "converged": result.converged,
+            "final_error": h[-1]["param_error"],
+            "final_rmse": h[-1]["rmse"],
+        }
         for t in THRESHOLDS:
             row[f"time_to_{t:g}"] = time_to(h, t)
         summary.append(row)
         for e in h:
-            history_rows.append({"size": size, "mode": mode, "target": noise, "solver": solver,
-                                 **{k: e[k] for k in ("iter", "time_s", "loss", "rmse", "param_error")}})  # fmt: skip
+            history_rows.append(
+                {
+                    "size": size,
+                    "mode": mode,
+                    "target": noise,
+                    "solver": solver,
+                    **{k: e[k] for k in ("iter", "time_s", "loss", "rmse", "param_error")},
+                }
+            )
         print(f"{_line(row)}  {progress.step()}", flush=True)
     _write_csv(out / "history.csv", history_rows)
     _write_csv(out / "summary.csv", summary)
@@ -143,10 +161,12 @@ def _fmt_t(t):
 
 
 def _line(row) -> str:
-    return (f"{row['size']:>4} {row['mode']:<4} {row['target']:<6} {row['solver']:<6} "
-            f"err {row['final_error']:.2e} rmse {row['final_rmse']:.2e} it {row['iterations']:>4} "
-            f"t(1e-2) {_fmt_t(row['time_to_0.01'])} t(1e-4) {_fmt_t(row['time_to_0.0001'])} "
-            f"wall {row['wall_s']:.3f} s compile {row['compile_s']:.2f} s")  # fmt: skip
+    return (
+        f"{row['size']:>4} {row['mode']:<4} {row['target']:<6} {row['solver']:<6} "
+        f"err {row['final_error']:.2e} rmse {row['final_rmse']:.2e} it {row['iterations']:>4} "
+        f"t(1e-2) {_fmt_t(row['time_to_0.01'])} t(1e-4) {_fmt_t(row['time_to_0.0001'])} "
+        f"wall {row['wall_s']:.3f} s compile {row['compile_s']:.2f} s"
+    )
 
 
 def _write_csv(path, rows):
@@ -163,14 +183,15 @@ def _markdown(summary, ratios, scene_name, machine) -> str:
         f"float32, {machine}. Seconds after compilation; relative parameter error = max over",
         "components of |q - q_true| / |q_true|.",
         "",
-        "| size | mode | target | solver | t to 1e-2 s | t to 1e-4 s | final error | final rmse | iterations | compile s |",
+        "| size | mode | target | solver | t to 1e-2 s | t to 1e-4 s | final error | final rmse | "
+        "iterations | compile s |",
         "|---:|---|---|---|---:|---:|---:|---:|---:|---:|",
     ]
     for r in summary:
         lines.append(
-            f"| {r['size']} | {r['mode']} | {r['target']} | {r['solver']} | {_fmt_t(r['time_to_0.01'])} | "
-            f"{_fmt_t(r['time_to_0.0001'])} | {r['final_error']:.2e} | {r['final_rmse']:.2e} | {r['iterations']} | "
-            f"{r['compile_s']:.2f} |"
+            f"| {r['size']} | {r['mode']} | {r['target']} | {r['solver']} | "
+            f"{_fmt_t(r['time_to_0.01'])} | {_fmt_t(r['time_to_0.0001'])} | {r['final_error']:.2e} "
+            f"| {r['final_rmse']:.2e} | {r['iterations']} | {r['compile_s']:.2f} |"
         )
     lines += ["", *(f"Adam / LM, time to {r['threshold']:g}: {r['text']}" for r in ratios), ""]
     return "\n".join(lines)
@@ -187,8 +208,13 @@ def plot(history_rows, summary, path):
 
     sizes = sorted({r["size"] for r in summary})
     targets = [t for t in ("none", "8-bit", "course") if any(r["target"] == t for r in summary)]
-    fig, axes = plt.subplots(len(sizes), len(targets), figsize=(4.2 * len(targets) + 2.5, 3.2 * len(sizes)),
-                             squeeze=False, sharey=True)  # fmt: skip
+    fig, axes = plt.subplots(
+        len(sizes),
+        len(targets),
+        figsize=(4.2 * len(targets) + 2.5, 3.2 * len(sizes)),
+        squeeze=False,
+        sharey=True,
+    )
     colors = dict(zip(SOLVERS, plt.rcParams["axes.prop_cycle"].by_key()["color"]))
     for i, size in enumerate(sizes):
         for j, target in enumerate(targets):
@@ -203,8 +229,13 @@ def plot(history_rows, summary, path):
                     ]
                     h = [e for e in h if e["iter"] > 0]  # iterate 0 has no time after compiling
                     if h:
-                        ax.loglog([e["time_s"] for e in h], [e["param_error"] for e in h], style,
-                                  color=colors[solver], label=f"{solver}, {mode}")  # fmt: skip
+                        ax.loglog(
+                            [e["time_s"] for e in h],
+                            [e["param_error"] for e in h],
+                            style,
+                            color=colors[solver],
+                            label=f"{solver}, {mode}",
+                        )
             for t in THRESHOLDS:
                 ax.axhline(t, color="grey", lw=0.5)
             ax.set_title(f"{size}x{size}, target: {target}", fontsize=9)

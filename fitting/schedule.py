@@ -130,10 +130,15 @@ def parse_schedule(text: str) -> list[float] | None:
 def _renders(problem, q) -> list:
     """Per view: its soft and hard float images at q (float64), its target and its mask."""
     views = enumerate(zip(problem.data.targets, problem.data.masks))
-    return [(np.asarray(problem.render(q, view), np.float64),
-             np.asarray(problem.render(q, view, mode="hard"), np.float64),
-             np.asarray(target, np.float64), np.asarray(mask, np.float64))
-            for view, (target, mask) in views]  # fmt: skip
+    return [
+        (
+            np.asarray(problem.render(q, view), np.float64),
+            np.asarray(problem.render(q, view, mode="hard"), np.float64),
+            np.asarray(target, np.float64),
+            np.asarray(mask, np.float64),
+        )
+        for view, (target, mask) in views
+    ]
 
 
 def model_bias(problem, q) -> float:
@@ -156,8 +161,10 @@ def corrected(problem, q, renders=None):
     gives the derivatives; its bias no longer moves the answer. Same shapes, same programs.
     renders: ``_renders(problem, q)`` where the caller has them already."""
     renders = _renders(problem, q) if renders is None else renders
-    targets = tuple(problem.data.targets[v] + (m * (soft - hard)).astype(t.dtype)
-                    for v, (soft, hard, t, m) in enumerate(renders))  # fmt: skip
+    targets = tuple(
+        problem.data.targets[v] + (m * (soft - hard)).astype(t.dtype)
+        for v, (soft, hard, t, m) in enumerate(renders)
+    )
     data = dataclasses.replace(problem.data, targets=targets)
     return dataclasses.replace(problem, data=data, q0=np.asarray(q, float))
 
@@ -228,11 +235,22 @@ def solve_schedule(
     history = []
 
     def run(staged, q, steps, stage):
-        r = solve(staged, solver, max_steps=steps, progress=progress, truth=truth,
-                  uncertainty=False, scale=jacobian_scale(staged, q))  # fmt: skip
+        r = solve(
+            staged,
+            solver,
+            max_steps=steps,
+            progress=progress,
+            truth=truth,
+            uncertainty=False,
+            scale=jacobian_scale(staged, q),
+        )
         offset, first = (history[-1]["time_s"] if history else 0.0), len(history)
-        history.extend([dict(e, time_s=e["time_s"] + offset, iter=first + i, stage=stage)
-                        for i, e in enumerate(r.history[1:] if history else r.history)])  # fmt: skip
+        history.extend(
+            [
+                dict(e, time_s=e["time_s"] + offset, iter=first + i, stage=stage)
+                for i, e in enumerate(r.history[1:] if history else r.history)
+            ]
+        )
         clock["compile_s"] += r.compile_s
         clock["wall_s"] += r.wall_s
         return r
@@ -249,12 +267,21 @@ def solve_schedule(
         bias = model_bias(staged, r.q)
         below = noise is not None and bias <= noise
         spent = time.perf_counter() - t_stage
-        stages.append({
-            "sigma": sigma, "gamma": sigma * ratio, "iterations": r.iterations, "loss": r.loss,
-            "rmse": r.rmse, "model_bias": bias, "converged": r.converged, "message": r.message,
-            "time_s": spent, "q": [float(x) for x in r.q],
-            "analysis_s": spent - r.compile_s - r.wall_s,  # the rest: scale, bias, checks
-        })  # fmt: skip
+        stages.append(
+            {
+                "sigma": sigma,
+                "gamma": sigma * ratio,
+                "iterations": r.iterations,
+                "loss": r.loss,
+                "rmse": r.rmse,
+                "model_bias": bias,
+                "converged": r.converged,
+                "message": r.message,
+                "time_s": spent,
+                "q": [float(x) for x in r.q],
+                "analysis_s": spent - r.compile_s - r.wall_s,  # the rest: scale, bias, checks
+            }
+        )
         say(
             f"  sigma {sigma:g}: {r.iterations} iterations, rmse {r.rmse:.3e}, "
             f"model bias {bias:.3e}" + (f" (noise {noise:.3e})" if noise is not None else "")
@@ -278,12 +305,19 @@ def solve_schedule(
             rmse_k, expected = hard_fit(staged, r.q, noise, at_r)
             gain = 1 - rmse_k / hard_rmse
             spent = time.perf_counter() - t_round
-            rounds.append({
-                "round": k + 1, "sigma": staged.sigma, "iterations": r.iterations,
-                "hard_rmse": rmse_k, "expected_rmse": expected, "gain": gain,
-                "time_s": spent, "q": [float(x) for x in r.q],
-                "analysis_s": spent - r.compile_s - r.wall_s,  # renders, scale, checks
-            })  # fmt: skip
+            rounds.append(
+                {
+                    "round": k + 1,
+                    "sigma": staged.sigma,
+                    "iterations": r.iterations,
+                    "hard_rmse": rmse_k,
+                    "expected_rmse": expected,
+                    "gain": gain,
+                    "time_s": spent,
+                    "q": [float(x) for x in r.q],
+                    "analysis_s": spent - r.compile_s - r.wall_s,  # renders, scale, checks
+                }
+            )
             say(f"  correction {k + 1}: {r.iterations} iterations, hard rmse {rmse_k:.3e}")
             t_round = time.perf_counter()
             if gain > 0:  # keep the best iterate of the hard residual
@@ -294,25 +328,37 @@ def solve_schedule(
         n_res = staged.n_residuals
         result = dataclasses.replace(result, q=q, loss=0.5 * hard_rmse**2 * n_res, rmse=hard_rmse)
         result.converged = bool(rounds[-1]["gain"] < CORRECT_GAIN)
-        result.message = ("converged: bias correction reached a fixed point (the last round "
-                          f"lowered the hard rmse by {max(rounds[-1]['gain'], 0):.1%}, under "
-                          f"{CORRECT_GAIN:.0%})") if result.converged else (
-            f"not converged: {len(rounds)} bias-correction rounds were still lowering the hard "
-            f"rmse (the last by {rounds[-1]['gain']:.1%}); try more (--correct)")  # fmt: skip
+        result.message = (
+            (
+                "converged: bias correction reached a fixed point (the last round "
+                f"lowered the hard rmse by {max(rounds[-1]['gain'], 0):.1%}, under "
+                f"{CORRECT_GAIN:.0%})"
+            )
+            if result.converged
+            else (
+                f"not converged: {len(rounds)} bias-correction rounds were still lowering the hard "
+                f"rmse (the last by {rounds[-1]['gain']:.1%}); try more (--correct)"
+            )
+        )
     t_end = time.perf_counter()
     ident, se, meaningful = analyse(staged, q)  # the last stage's standard errors only
     result = dataclasses.replace(
-        result, problem=staged, identifiability=ident, q_stderr=se, q_meaningful=meaningful,
-        iterations=sum(s["iterations"] for s in stages + rounds), history=history,
-        compile_s=clock["compile_s"], wall_s=clock["wall_s"],
-    )  # fmt: skip
+        result,
+        problem=staged,
+        identifiability=ident,
+        q_stderr=se,
+        q_meaningful=meaningful,
+        iterations=sum(s["iterations"] for s in stages + rounds),
+        history=history,
+        compile_s=clock["compile_s"],
+        wall_s=clock["wall_s"],
+    )
     corner = _degenerate_corner(staged.spec, q, ident)
     if corner:
         result.converged, result.message = False, corner
     _judge(result, stages, rounds, previous, noise)  # marks what model bias dominates
     _fill_params(result, q, se, result.q_meaningful)
-    result.analysis_s = (time.perf_counter() - t_end
-                         + sum(s["analysis_s"] for s in stages + rounds))  # fmt: skip
+    result.analysis_s = time.perf_counter() - t_end + sum(s["analysis_s"] for s in stages + rounds)
     return result
 
 
@@ -324,10 +370,12 @@ def short_of_optimum(rmse: float, bias: float, noise: float | None) -> str | Non
     expected = math.hypot(noise, bias)
     if rmse <= SHORT_FACTOR * expected:
         return None
-    return (f"not converged: rmse {rmse:.3e} is {rmse / expected:.1f} times what the targets' noise "
-            f"and the soft model's bias explain ({expected:.2e}): the fit stopped short of the "
-            "model's optimum (a local minimum, or steps that no longer lower the loss); try a "
-            "schedule with more stages or a start nearer the answer")  # fmt: skip
+    return (
+        f"not converged: rmse {rmse:.3e} is {rmse / expected:.1f} times what the targets' noise "
+        f"and the soft model's bias explain ({expected:.2e}): the fit stopped short of the "
+        "model's optimum (a local minimum, or steps that no longer lower the loss); try a "
+        "schedule with more stages or a start nearer the answer"
+    )
 
 
 def _judge(result, stages, rounds, previous, noise) -> None:
@@ -384,21 +432,28 @@ def _judge(result, stages, rounds, previous, noise) -> None:
                 "model's bias is taken out of the residual)"
             )
     result.bias = {
-        "model_bias": bias, "noise": noise, "sigma": stages[-1]["sigma"],
-        "gamma": stages[-1]["gamma"], "dominated": bool(dominated.any()), "message": message,
-        "corrected": bool(rounds), "correction_sigma": rounds[-1]["sigma"] if rounds else None,
+        "model_bias": bias,
+        "noise": noise,
+        "sigma": stages[-1]["sigma"],
+        "gamma": stages[-1]["gamma"],
+        "dominated": bool(dominated.any()),
+        "message": message,
+        "corrected": bool(rounds),
+        "correction_sigma": rounds[-1]["sigma"] if rounds else None,
         "shift_from_previous_stage": None if shift is None else [float(x) for x in shift],
         "shift_in_stderr": None if in_se is None else [float(x) for x in in_se],
-    }  # fmt: skip
+    }
     result.stages = stages
     result.corrections = rounds
     if short and result.converged:
         result.converged, result.message = False, short
     if dominated.any() and result.converged:  # converged, to the soft model's optimum
-        result.message += ("; model bias dominates some standard errors: those values may be off "
-                           "by more than them" if rounds else
-                           "; that is the soft model's optimum, and model bias dominates its "
-                           "standard errors: the values may be off by more than them")  # fmt: skip
+        result.message += (
+            "; model bias dominates some standard errors: those values may be off by more than them"
+            if rounds
+            else "; that is the soft model's optimum, and model bias dominates its "
+            "standard errors: the values may be off by more than them"
+        )
     result.q_meaningful = np.asarray(result.q_meaningful, bool) & ~dominated
 
 
@@ -407,11 +462,13 @@ def short_of_hard_optimum(rmse: float, expected: float | None) -> str | None:
     background leave (``hard_fit``) has not converged (None where it is not, or unknown)."""
     if expected is None or rmse <= SHORT_HARD_FACTOR * expected:
         return None
-    return (f"not converged: the hard rmse {rmse:.3e} is {rmse / expected:.1f} times what the "
-            f"targets' noise and the background leave ({expected:.2e}): the rounds stopped "
-            "short of the hard model's optimum (a local minimum, rounds that no longer lower "
-            "it, or a scene that cannot match the target); "
-            "try a start nearer the answer")  # fmt: skip
+    return (
+        f"not converged: the hard rmse {rmse:.3e} is {rmse / expected:.1f} times what the "
+        f"targets' noise and the background leave ({expected:.2e}): the rounds stopped "
+        "short of the hard model's optimum (a local minimum, rounds that no longer lower "
+        "it, or a scene that cannot match the target); "
+        "try a start nearer the answer"
+    )
 
 
 def _say(progress):

@@ -323,11 +323,24 @@ def solve(
         if wrong:
             converged, message = False, wrong
     result = FitResult(
-        problem=problem, solver=solver, q=q, params={}, stderr={}, meaningful={}, loss=loss,
-        rmse=math.sqrt(2 * loss / max(n_res, 1)), iterations=it, converged=converged, message=message,
-        compile_s=compile_s, wall_s=wall_s, identifiability=ident, history=history, q_stderr=se,
+        problem=problem,
+        solver=solver,
+        q=q,
+        params={},
+        stderr={},
+        meaningful={},
+        loss=loss,
+        rmse=math.sqrt(2 * loss / max(n_res, 1)),
+        iterations=it,
+        converged=converged,
+        message=message,
+        compile_s=compile_s,
+        wall_s=wall_s,
+        identifiability=ident,
+        history=history,
+        q_stderr=se,
         q_meaningful=meaningful,
-    )  # fmt: skip
+    )
     _fill_params(result, q, se, meaningful)
     result.analysis_s = time.perf_counter() - t_end
     return result
@@ -371,9 +384,11 @@ def _degenerate_corner(spec, q, ident) -> str | None:
     lost = sorted(lost - set(at))
     if not lost:
         return None
-    return (f"stopped in a degenerate corner: {', '.join(at)} at the edge of the range, where "
-            f"{', '.join(lost) or 'other parameters'} barely change the image; a local minimum, not the "
-            "solution: start elsewhere")  # fmt: skip
+    return (
+        f"stopped in a degenerate corner: {', '.join(at)} at the edge of the range, where "
+        f"{', '.join(lost) or 'other parameters'} barely change the image; a local minimum, not "
+        "the solution: start elsewhere"
+    )
 
 
 NOISE_FACTOR = 10  # an rmse this many times the target's quantisation noise is not a fit
@@ -387,10 +402,18 @@ def _pushing_out(spec, q, g) -> str | None:
     outwards = ((q > 0.5) & (g < 0)) | ((q < 0.5) & (g > 0))
     inwards = ((q > 0.5) & (g > 0)) | ((q < 0.5) & (g < 0))
     parts = []
-    for mask, why in ((edge & outwards, "the loss still falls outwards: the bound holds the fit, not the data "
-                                        "(the scene, its lights or the target do not match; try --mask foreground)"),
-                      (edge & inwards, "the loss falls inwards, but the range's transform is flat there: the "
-                                       "fit is stuck (start elsewhere: other --init values or --starts)")):  # fmt: skip
+    for mask, why in (
+        (
+            edge & outwards,
+            "the loss still falls outwards: the bound holds the fit, not the data "
+            "(the scene, its lights or the target do not match; try --mask foreground)",
+        ),
+        (
+            edge & inwards,
+            "the loss falls inwards, but the range's transform is flat there: the "
+            "fit is stuck (start elsewhere: other --init values or --starts)",
+        ),
+    ):
         if mask.any():
             names = ", ".join(f"{spec.components[j]} = {q[j]:.4g}" for j in np.flatnonzero(mask))
             parts.append(f"{names} at the edge of the range; {why}")
@@ -403,9 +426,11 @@ def _above_noise(problem, rmse) -> str | None:
     floor = problem.noise_floor
     if not floor or rmse <= NOISE_FACTOR * floor:
         return None
-    return (f"not converged: rmse {rmse:.3e} is {rmse / floor:.0f} times the targets' quantisation noise "
-            f"({floor:.2e}): a local minimum or a scene that cannot match the target (try other "
-            "--init values or --starts, or check the scene)")  # fmt: skip
+    return (
+        f"not converged: rmse {rmse:.3e} is {rmse / floor:.0f} times the targets' quantisation "
+        f"noise ({floor:.2e}): a local minimum or a scene that cannot match the target (try other "
+        "--init values or --starts, or check the scene)"
+    )
 
 
 def _entry(it, t, loss, *, q, n_res, truth, named):
@@ -490,8 +515,11 @@ def _progress(progress, max_steps: int):
         left = ""
         if it > 0:  # at this pace, the most the remaining steps could take
             left = f"  (at most {max_steps - it} more steps, {t / it * (max_steps - it):.1f} s)"
-        print(f"  iter {it:>4}  loss {entry['loss']:.6e}  rmse {entry['rmse']:.3e}"
-              f"  {t:7.3f} s{extra}{left}", file=sys.stderr)  # fmt: skip
+        print(
+            f"  iter {it:>4}  loss {entry['loss']:.6e}  rmse {entry['rmse']:.3e}"
+            f"  {t:7.3f} s{extra}{left}",
+            file=sys.stderr,
+        )
 
     def finish(entry):
         if entry["iter"] > last["iter"]:
@@ -566,7 +594,9 @@ def solve_starts(
     """``solve`` from ``start_points(problem, starts)``; returns (the result of least loss,
     every result in start order). A converged result is preferred to a lower loss that did
     not converge only when their losses agree to 1e-6 relative."""
-    results = [solve(dataclasses.replace(problem, q0=q), solver, progress=progress, **options)
-               for q in start_points(problem, starts, seed)]  # fmt: skip
+    results = [
+        solve(dataclasses.replace(problem, q0=q), solver, progress=progress, **options)
+        for q in start_points(problem, starts, seed)
+    ]
     best = min(results, key=lambda r: (r.loss * (1 - 1e-6 * r.converged), not r.converged))
     return best, results

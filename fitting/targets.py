@@ -66,8 +66,10 @@ def decode(values: np.ndarray, encoding: str = "auto", source: str = "<array>") 
         if not np.all(np.isfinite(a)):
             raise FitError(f"{source}: the target has NaN or Inf values")
         if a.size and (a.max() > 1.5 or a.min() < -0.5):
-            raise FitError(f"{source}: float values from {a.min():g} to {a.max():g}; a float target is in colour "
-                           "units [0, 1] (divide 8-bit values by 255, or pass the integer array)")  # fmt: skip
+            raise FitError(
+                f"{source}: float values from {a.min():g} to {a.max():g}; a float target is in "
+                "colour units [0, 1] (divide 8-bit values by 255, or pass the integer array)"
+            )
         return Target(np.asarray(a, np.float64), source, "float", None)
     if a.dtype == np.uint8:
         bits = 8

@@ -56,8 +56,15 @@ def loss_fn(K, seed):
     background = jnp.asarray([0.2, 0.3, 0.4])
 
     def loss(screen):
-        fragments = raster.rasterize_soft(screen, jnp.ones(LAYERS, bool), W, H, sigma=jnp.asarray(0.7),
-                                          gamma=jnp.asarray(0.05), K=K)  # fmt: skip
+        fragments = raster.rasterize_soft(
+            screen,
+            jnp.ones(LAYERS, bool),
+            W,
+            H,
+            sigma=jnp.asarray(0.7),
+            gamma=jnp.asarray(0.05),
+            K=K,
+        )
         per_fragment = colors[jnp.minimum(fragments.tri, LAYERS - 1)]
         return jnp.sum(weights * compose(per_fragment, fragments, background)), fragments.truncated
 
@@ -80,8 +87,11 @@ def test_soft_image_is_continuous_where_the_kept_candidates_change(K):
         loss = loss_fn(K, 0)
         assert int(loss(screen)[1]) > W  # many pixels have more than K candidates
         # The repeated triangle's vertex depth, its x, and a random direction.
-        for v in (unit(screen.shape, (LAYERS - 1, 0, 2)), unit(screen.shape, (LAYERS - 1, 2, 0)),
-                  unit(screen.shape, seed=1)):  # fmt: skip
+        for v in (
+            unit(screen.shape, (LAYERS - 1, 0, 2)),
+            unit(screen.shape, (LAYERS - 1, 2, 0)),
+            unit(screen.shape, seed=1),
+        ):
             change = {
                 h: abs(float(loss(screen + h * v)[0] - loss(screen - h * v)[0]))
                 for h in (1e-4, 1e-6, 1e-8)
@@ -103,8 +113,12 @@ def test_soft_gradient_matches_central_differences_on_crossing_layers(K):
         assert int(loss(screen)[1]) > W
         grad = jax.jit(jax.grad(lambda s: loss(s)[0]))(screen)
         # A vertex depth (it reorders layers), an x and a y coordinate, a random direction.
-        for v in (unit(screen.shape, (2, 1, 2)), unit(screen.shape, (4, 0, 0)), unit(screen.shape, (5, 2, 1)),
-                  unit(screen.shape, seed=1)):  # fmt: skip
+        for v in (
+            unit(screen.shape, (2, 1, 2)),
+            unit(screen.shape, (4, 0, 0)),
+            unit(screen.shape, (5, 2, 1)),
+            unit(screen.shape, seed=1),
+        ):
             exact = float(jnp.sum(grad * v))
             for h, tol in STEPS:
                 fd = float(loss(screen + h * v)[0] - loss(screen - h * v)[0]) / (2 * h)
@@ -116,8 +130,17 @@ def test_soft_gradient_matches_central_differences_on_crossing_layers(K):
 def _lit(N, L, sign_width=None, ks=0.5, spec=8.0):
     """Colour (..., 3) of unit normals N (..., 3) under one white light L, Kd 0.6, Ks ks."""
     one = jnp.ones(3)
-    return lighting(N, 0.1 * one, 0.6 * one, ks * one, spec, jnp.asarray(L)[None], jnp.ones((1, 3)), one,
-                    sign_width)  # fmt: skip
+    return lighting(
+        N,
+        0.1 * one,
+        0.6 * one,
+        ks * one,
+        spec,
+        jnp.asarray(L)[None],
+        jnp.ones((1, 3)),
+        one,
+        sign_width,
+    )
 
 
 @pytest.mark.parametrize("sweep", ["N.E", "N.L"])
@@ -159,8 +182,15 @@ def test_a_thin_triangle_shades_at_a_rate_bounded_by_sigma():
         def value(dx):
             screen = jnp.asarray([[[6.0, 6.0, 0.5], [6.0, 6.01, 0.5], [16.0, 16.0, 0.5]]])
             screen = screen.at[..., 0].add(dx)
-            f = raster.rasterize_soft(screen, jnp.ones(1, bool), W, H, sigma=jnp.asarray(sigma),
-                                      gamma=jnp.asarray(0.01), K=1)  # fmt: skip
+            f = raster.rasterize_soft(
+                screen,
+                jnp.ones(1, bool),
+                W,
+                H,
+                sigma=jnp.asarray(sigma),
+                gamma=jnp.asarray(0.01),
+                K=1,
+            )
             return interpolate(values, f)[10, 10, 0, 0], f.weight[10, 10, 0]
 
         original = coverage.shading_barycentrics
@@ -201,8 +231,9 @@ def test_smoothed_renormalisation_is_continuous_where_the_normal_passes_zero():
             N = jnp.stack(renormalize([n[..., 0], n[..., 1], n[..., 2]], width), -1)
             return _lit(N, L, w)  # the sign rule smoothed in both, so only the normal differs
 
-        exact, smooth = (np.abs(np.diff(np.asarray(colour(n, width)), axis=0)).max()
-                         for width in (None, w))  # fmt: skip
+        exact, smooth = (
+            np.abs(np.diff(np.asarray(colour(n, width)), axis=0)).max() for width in (None, w)
+        )
         assert exact > 0.1  # the spike (what this test would see without the smoothing)
         # Lipschitz: |dN/dn| <= 2 / w, so d colour / dt <= 2 |u| / w * (that of a unit normal, ~30).
         assert smooth <= 2 / w * 30 * 1e-4, smooth

@@ -86,8 +86,14 @@ def test_bin_centres_beat_the_naive_reading(reference):
     np.testing.assert_allclose(decode(v, "hw4").image, (16 * v.astype(float) + 8) / 4095)
     np.testing.assert_allclose(decode(v, "linear").image, v / 255.0)
     scene, target = reference
-    fits = {enc: solve(build_problem(scene, target, "ka,kd", "ka=0.3,kd=0.3", encoding=enc), "lm", uncertainty=False)
-            for enc in ("hw4", "linear")}  # fmt: skip
+    fits = {
+        enc: solve(
+            build_problem(scene, target, "ka,kd", "ka=0.3,kd=0.3", encoding=enc),
+            "lm",
+            uncertainty=False,
+        )
+        for enc in ("hw4", "linear")
+    }
     err = {e: np.abs(np.asarray(r.params["material"]["kd"]) - 0.7).max() for e, r in fits.items()}
     ka_err = {
         e: np.abs(np.asarray(r.params["material"]["ka"]) - 0.1).max() for e, r in fits.items()
@@ -297,8 +303,18 @@ def run_cli(*args, cwd=None):
 def test_cli_fit_writes_the_result(tmp_path, course):
     scene_path, target = (course.scenes / "pot4.cam.p.json"), (course.hw4 / "pot4.cam.p.ppm")
     out = tmp_path / "result.json"
-    p = run_cli("fit", str(scene_path), "--target", str(target), "--fit", "kd,ks,ka,spec", "--init", REFERENCE_INIT,
-                "--out", str(out))  # fmt: skip
+    p = run_cli(
+        "fit",
+        str(scene_path),
+        "--target",
+        str(target),
+        "--fit",
+        "kd,ks,ka,spec",
+        "--init",
+        REFERENCE_INIT,
+        "--out",
+        str(out),
+    )
     assert p.returncode == 0, p.stderr
     assert "iter    1" in p.stderr and "std error" in p.stdout
     record = json.loads(out.read_text())

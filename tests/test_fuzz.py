@@ -116,8 +116,10 @@ def check(scene, sigma, gamma):
 def test_no_nan_or_inf_anywhere(
     seed, degenerate, zero_normal, zero_light, spec, fov, distance, log_sigma, log_gamma
 ):
-    note(f"seed {seed}: fuzz_scene({seed}, {degenerate!r}, {zero_normal}, {zero_light}, {spec}, {fov}, {distance}); "
-         f"sigma 10^{log_sigma}, gamma 10^{log_gamma}")  # fmt: skip
+    note(
+        f"seed {seed}: fuzz_scene({seed}, {degenerate!r}, {zero_normal}, {zero_light}, {spec}, "
+        f"{fov}, {distance}); sigma 10^{log_sigma}, gamma 10^{log_gamma}"
+    )
     scene = fuzz_scene(seed, degenerate, zero_normal, zero_light, spec, fov, distance)
     result = check(scene, jnp.float32(10**log_sigma), jnp.float32(10**log_gamma))
     for mode, (image_ok, grad_ok) in result.items():

@@ -91,9 +91,15 @@ def test_compose_over_many_candidates_adds_in_order():
     background = jnp.asarray([0.2, 0.3, 0.4], jnp.float32)
 
     def image(weight, colors):
-        fragments = Fragments(tri=jnp.zeros((H, W, K), jnp.int32), weight=weight, bary=jnp.zeros((H, W, K, 3)),
-                              depth=jnp.zeros((H, W, K)), background=bg_weight, truncated=jnp.zeros((), jnp.int32),
-                              n_triangles=1)  # fmt: skip
+        fragments = Fragments(
+            tri=jnp.zeros((H, W, K), jnp.int32),
+            weight=weight,
+            bary=jnp.zeros((H, W, K, 3)),
+            depth=jnp.zeros((H, W, K)),
+            background=bg_weight,
+            truncated=jnp.zeros((), jnp.int32),
+            n_triangles=1,
+        )
         return compose(colors, fragments, background)
 
     expected = np.asarray(bg_weight, np.float64)[..., None] * np.asarray(background, np.float64)

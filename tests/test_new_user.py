@@ -25,16 +25,24 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 def _python(code: str, **env) -> str:
-    run = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT,
-                         env={**os.environ, **env}, timeout=600)  # fmt: skip
+    run = subprocess.run(
+        [sys.executable, "-c", code],
+        capture_output=True,
+        text=True,
+        cwd=ROOT,
+        env={**os.environ, **env},
+        timeout=600,
+    )
     assert run.returncode == 0, run.stderr[-2000:]
     return run.stdout
 
 
 @pytest.mark.parametrize("cli", ["diffgz.cli", "fitting.cli"])
 def test_help_imports_no_jax(cli):
-    out = _python(f"import sys\nfrom {cli} import main\ntry:\n    main(['--help'])\nexcept SystemExit:\n    pass\n"
-                  "print('JAX', 'jax' in sys.modules)")  # fmt: skip
+    out = _python(
+        f"import sys\nfrom {cli} import main\ntry:\n    main(['--help'])\nexcept SystemExit:\n    "
+        "pass\nprint('JAX', 'jax' in sys.modules)"
+    )
     assert "usage:" in out and out.strip().endswith("JAX False")
 
 
@@ -175,8 +183,10 @@ QUAD = np.array([[0.0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0]])
 
 def test_obj_with_normals_per_corner_and_polygons(tmp_path):
     path = tmp_path / "quad.obj"
-    path.write_text("# a quad and a triangle\nv 0 0 0\nv 1 0 0\nv 1 1 0\nv 0 1 0\nv 0 0 1\n"
-                    "vn 1 0 0\nvn 0 1 0\nvt 0 0\nf 1/1/1 2/1/2 3/1/1 4/1/2\nf -1//2 1//1 2//1\n")  # fmt: skip
+    path.write_text(
+        "# a quad and a triangle\nv 0 0 0\nv 1 0 0\nv 1 1 0\nv 0 1 0\nv 0 0 1\n"
+        "vn 1 0 0\nvn 0 1 0\nvt 0 0\nf 1/1/1 2/1/2 3/1/1 4/1/2\nf -1//2 1//1 2//1\n"
+    )
     mesh = load_mesh(path)
     assert not mesh.computed_normals and mesh.positions.shape == (3, 3, 3)
     # a fan from corner 1
@@ -213,8 +223,10 @@ def _ply_header(fmt, n_vertices, n_faces, normals):
     props = "property float x\nproperty float y\nproperty float z\n"
     if normals:
         props += "property float nx\nproperty float ny\nproperty float nz\n"
-    return (f"ply\nformat {fmt} 1.0\ncomment test\nelement vertex {n_vertices}\n{props}"
-            f"element face {n_faces}\nproperty list uchar int vertex_indices\nend_header\n").encode()  # fmt: skip
+    return (
+        f"ply\nformat {fmt} 1.0\ncomment test\nelement vertex {n_vertices}\n{props}"
+        f"element face {n_faces}\nproperty list uchar int vertex_indices\nend_header\n"
+    ).encode()
 
 
 def test_ply_ascii_with_normals_and_binary_without(tmp_path):
@@ -256,8 +268,10 @@ def test_mesh_from_arrays_and_a_scene_file_naming_an_obj(tmp_path):
     cosine = np.sum(np.asarray(mesh.normals) * normals, axis=-1)
     assert cosine.min() > 0.95
     obj = tmp_path / "ball.obj"
-    obj.write_text("".join(f"v {float(x)!r} {float(y)!r} {float(z)!r}\n" for x, y, z in vertices)
-                   + "".join(f"f {a + 1} {b + 1} {c + 1}\n" for a, b, c in faces))  # fmt: skip
+    obj.write_text(
+        "".join(f"v {float(x)!r} {float(y)!r} {float(z)!r}\n" for x, y, z in vertices)
+        + "".join(f"f {a + 1} {b + 1} {c + 1}\n" for a, b, c in faces)
+    )
     scene = sphere_scene(6, 12, width=24, height=24).replace(mesh=mesh)
     (tmp_path / "ball.json").write_text(json.dumps(scene_to_dict(scene, "ball.obj")))
     with pytest.warns(UserWarning, match="area-weighted"):
@@ -283,8 +297,21 @@ def small_fit(tmp_path_factory):
     (where / "ball.json").write_text(json.dumps(scene_to_dict(scene, "ball.asc")))
     write_image(where / "target.png", np.asarray(diffgz.display(diffgz.render(scene))))
     (where / "out").mkdir()
-    status = main(["fit", str(where / "ball.json"), "--target", str(where / "target.png"), "--fit", "kd,ks",
-                   "--init", "kd=0.3,ks=0.6", "--quiet", "--out", str(where / "out" / "result.json")])  # fmt: skip
+    status = main(
+        [
+            "fit",
+            str(where / "ball.json"),
+            "--target",
+            str(where / "target.png"),
+            "--fit",
+            "kd,ks",
+            "--init",
+            "kd=0.3,ks=0.6",
+            "--quiet",
+            "--out",
+            str(where / "out" / "result.json"),
+        ]
+    )
     return where, status, scene
 
 
@@ -295,8 +322,11 @@ def test_result_scene_json_renders_the_fit(small_fit):
     fitted = diffgz.load_scene(where / "out" / "result.scene.json")
     assert json.loads((where / "out" / "result.scene.json").read_text())["mesh"] == "../ball.asc"
     for name in ("kd", "ks"):
-        np.testing.assert_allclose(np.asarray(getattr(fitted.material, name)), record["params"]["material"][name],
-                                   rtol=1e-6)  # fmt: skip
+        np.testing.assert_allclose(
+            np.asarray(getattr(fitted.material, name)),
+            record["params"]["material"][name],
+            rtol=1e-6,
+        )
     # not fitted
     np.testing.assert_array_equal(np.asarray(fitted.material.ka), np.asarray(scene.material.ka))
     import imageio.v3 as iio
@@ -324,8 +354,9 @@ def test_the_iteration_log_says_what_it_leaves_out_and_shows_the_last(capsys):
     from fitting.solvers import _progress
 
     report, finish = _progress(True, max_steps=100)
-    entries = [{"iter": i, "time_s": 0.01 * i, "loss": 1.0 / (i + 1), "rmse": 0.1}
-               for i in range(16)]  # fmt: skip
+    entries = [
+        {"iter": i, "time_s": 0.01 * i, "loss": 1.0 / (i + 1), "rmse": 0.1} for i in range(16)
+    ]
     for e in entries:
         report(e)
     finish(entries[-1])
@@ -380,8 +411,14 @@ def test_exit_codes(argv, status, message, capsys, tmp_path, monkeypatch):
 def test_processes_end_with_the_commands_status_and_output(module, argv, status, out, tmp_path):
     """``python -m diffgz`` and ``python -m fitting`` end by ``diffgz.cli.exit_with`` (no
     wait for JAX's clean-up): the status is the command's, and what it printed is there."""
-    run = subprocess.run([sys.executable, "-m", module, *argv], capture_output=True, text=True, cwd=tmp_path,
-                         env={**os.environ, "PYTHONPATH": str(ROOT)}, timeout=300)  # fmt: skip
+    run = subprocess.run(
+        [sys.executable, "-m", module, *argv],
+        capture_output=True,
+        text=True,
+        cwd=tmp_path,
+        env={**os.environ, "PYTHONPATH": str(ROOT)},
+        timeout=300,
+    )
     assert run.returncode == status, run.stderr
     assert out in run.stdout + run.stderr
 
@@ -405,8 +442,12 @@ def _round_trip(tmp_path):
     back = diffgz.load_scene(tmp_path / "s.json", dtype=jnp.float64)
     for a, b in zip(*(jax_leaves(s) for s in (scene, back))):
         np.testing.assert_array_equal(a, b)
-    assert (back.width, back.height, back.interp, back.background) == (scene.width, scene.height, scene.interp,
-                                                                      scene.background)  # fmt: skip
+    assert (back.width, back.height, back.interp, back.background) == (
+        scene.width,
+        scene.height,
+        scene.interp,
+        scene.background,
+    )
 
 
 def jax_leaves(scene):
@@ -420,8 +461,11 @@ def test_the_gauge_message_names_only_the_terms_the_scene_has():
     from fitting import FitError, build_problem, synthetic_target
 
     scene = sphere_scene(4, 8, width=8, height=8)
-    matte = scene.replace(material=scene.material.__class__(scene.material.ka, scene.material.kd,
-                                                            jnp.zeros(3), scene.material.spec))  # fmt: skip
+    matte = scene.replace(
+        material=scene.material.__class__(
+            scene.material.ka, scene.material.kd, jnp.zeros(3), scene.material.spec
+        )
+    )
     with pytest.raises(
         FitError, match=r"per channel, kd \* a with every light colour"
     ) as matte_error:
@@ -441,9 +485,7 @@ def test_make_scene_fills_in_a_scene_files_defaults_and_checks_its_input(tmp_pat
     asc.write_text(
         "".join(
             "triangle\n"
-            + "".join(
-                " ".join(f"{v!r}" for v in (*p, *n, 0.0, 0.0)) + "\n" for p, n in zip(tp, tn)
-            )  # fmt: skip
+            + "".join(" ".join(f"{v!r}" for v in (*p, *n, 0.0, 0.0)) + "\n" for p, n in zip(tp, tn))
             for tp, tn in zip(positions.tolist(), normals.tolist())
         )
     )

@@ -19,8 +19,9 @@ def test_notebook_runs(path, tmp_path):
     nbformat = pytest.importorskip("nbformat", reason="pip install -e '.[dev]' for notebook tests")
     nbclient = pytest.importorskip("nbclient", reason="pip install -e '.[dev]' for notebook tests")
     nb = nbformat.read(path, as_version=4)
-    client = nbclient.NotebookClient(nb, timeout=900, kernel_name="python3",
-                                     resources={"metadata": {"path": str(path.parent)}})  # fmt: skip
+    client = nbclient.NotebookClient(
+        nb, timeout=900, kernel_name="python3", resources={"metadata": {"path": str(path.parent)}}
+    )
     client.execute()
     errors = [
         o

@@ -18,8 +18,18 @@ ONE = jnp.ones(3)
 
 
 def _light(N, L, ks=0.0, kd=1.0, ka=0.0, spec=1.0):
-    return np.asarray(lighting(jnp.asarray(N, jnp.float32), ka * ONE, kd * ONE, ks * ONE, spec,
-                               jnp.asarray([L], jnp.float32), jnp.ones((1, 3)), ONE))  # fmt: skip
+    return np.asarray(
+        lighting(
+            jnp.asarray(N, jnp.float32),
+            ka * ONE,
+            kd * ONE,
+            ks * ONE,
+            spec,
+            jnp.asarray([L], jnp.float32),
+            jnp.ones((1, 3)),
+            ONE,
+        )
+    )
 
 
 def test_sign_rule():
@@ -67,8 +77,11 @@ def test_flat_mode_uses_first_vertex_normal(triangle_scene):
     image = np.asarray(diffgz.shade(frags, scene))
     N0 = image_normals(scene)[:, 0, :]
     m = scene.material
-    expected = np.asarray(lighting(N0, m.ka, m.kd, m.ks, m.spec, scene.lights.direction,
-                                   scene.lights.color, scene.ambient))  # fmt: skip
+    expected = np.asarray(
+        lighting(
+            N0, m.ka, m.kd, m.ks, m.spec, scene.lights.direction, scene.lights.color, scene.ambient
+        )
+    )
     tri = np.asarray(frags.tri[..., 0])
     for t in range(2):
         pixels = image[tri == t]
@@ -198,9 +211,16 @@ def test_listed_shading_at_every_size_is_dense_shading(monkeypatch):
             [[-50, -50, -2], [50, 50, -2], [-50, 50, -2]],
         ]
     )
-    walled = eqx.tree_at(lambda s: (s.mesh.positions, s.mesh.normals), sphere, (
-        jnp.concatenate([sphere.mesh.positions, wall]),
-        jnp.concatenate([sphere.mesh.normals, jnp.broadcast_to(jnp.array([0.0, 0, 1]), wall.shape)])))  # fmt: skip
+    walled = eqx.tree_at(
+        lambda s: (s.mesh.positions, s.mesh.normals),
+        sphere,
+        (
+            jnp.concatenate([sphere.mesh.positions, wall]),
+            jnp.concatenate(
+                [sphere.mesh.normals, jnp.broadcast_to(jnp.array([0.0, 0, 1]), wall.shape)]
+            ),
+        ),
+    )
     far = eqx.tree_at(lambda s: s.camera.position, sphere, jnp.array([0.0, 0.0, 40.0]))
     levels = set()
     for scene in (far, sphere, walled):

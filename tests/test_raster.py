@@ -234,9 +234,15 @@ def test_select_top_quantised_keys_keep_order_and_ties(T):
 def test_fragments_record_their_layout_and_check_it():
     """One Fragments type: dense (what rasterize returns) or listed rows, which the type
     records and checks; listed rows carry their pixels and the image's shape."""
-    fields = dict(tri=jnp.zeros((2, 1), jnp.int32), weight=jnp.zeros((2, 1)), bary=jnp.zeros((2, 1, 3)),
-                  depth=jnp.ones((2, 1)), background=jnp.ones(2), truncated=jnp.zeros((), jnp.int32),
-                  n_triangles=1)  # fmt: skip
+    fields = dict(
+        tri=jnp.zeros((2, 1), jnp.int32),
+        weight=jnp.zeros((2, 1)),
+        bary=jnp.zeros((2, 1, 3)),
+        depth=jnp.ones((2, 1)),
+        background=jnp.ones(2),
+        truncated=jnp.zeros((), jnp.int32),
+        n_triangles=1,
+    )
     rows = raster.Fragments(**fields, pixel=jnp.array([0, 3]), image_shape=(2, 2), layout="rows")
     assert rows.listed and rows.layout == "rows"
     dense = raster.no_fragments(3, 2, 1, jnp.float32)

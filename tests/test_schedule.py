@@ -13,8 +13,17 @@ from diffgz.presets import default_scene
 from fitting import FitError, build_problem, solve, synthetic_target
 from fitting.schedule import CORRECT_BLUR
 from fitting.schedule import SHORT_HARD_FACTOR as SHORT_HARD
-from fitting.schedule import (SCHEDULE_FLOOR, SCHEDULE_START, corrected, hard_fit, parse_schedule,
-                              short_of_hard_optimum, short_of_optimum, sigmas, solve_schedule)  # fmt: skip
+from fitting.schedule import (
+    SCHEDULE_FLOOR,
+    SCHEDULE_START,
+    corrected,
+    hard_fit,
+    parse_schedule,
+    short_of_hard_optimum,
+    short_of_optimum,
+    sigmas,
+    solve_schedule,
+)
 
 
 def test_schedules_parse_and_bad_ones_say_why():

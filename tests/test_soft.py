@@ -149,8 +149,10 @@ def test_soft_error_decreases_monotonically_over_sigma(course):
 def _scenes():
     scenes = [("default", default_scene(48, 48)), ("small", small_scene(jnp.float32))]
     if data.shared_dir() is not None:  # the course's scenes too, where they are found
-        scenes += [(n, diffgz.load_scene(data.scene_file(n)).replace(width=64, height=64))
-                   for n in ["pot4.cam.p", "pot4.g", "tri.cam.g"]]  # fmt: skip
+        scenes += [
+            (n, diffgz.load_scene(data.scene_file(n)).replace(width=64, height=64))
+            for n in ["pot4.cam.p", "pot4.g", "tri.cam.g"]
+        ]
     return scenes
 
 
@@ -176,8 +178,11 @@ def test_rasterize_once_reshade_many():
     frags = diffgz.rasterize(scene, "soft", sigma=0.5, gamma=0.01)
     assert frags.tri.shape == (40, 40, 4) and frags.weight.shape == (40, 40, 4)
     np.testing.assert_allclose(np.asarray(frags.weight.sum(-1) + frags.background), 1, atol=1e-5)
-    np.testing.assert_allclose(np.asarray(diffgz.shade(frags, scene)),
-                               np.asarray(diffgz.render(scene, "soft", sigma=0.5, gamma=0.01)), atol=1e-6)  # fmt: skip
+    np.testing.assert_allclose(
+        np.asarray(diffgz.shade(frags, scene)),
+        np.asarray(diffgz.render(scene, "soft", sigma=0.5, gamma=0.01)),
+        atol=1e-6,
+    )
     kds = jnp.array([[0.2, 0.3, 0.4], [0.8, 0.7, 0.6], [0.5, 0.5, 0.5]])
     batch = jax.jit(
         jax.vmap(lambda kd: diffgz.shade(frags, eqx.tree_at(lambda s: s.material.kd, scene, kd)))

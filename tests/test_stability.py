@@ -49,11 +49,36 @@ def test_the_suite_covers_the_issue():
     names = " ".join(CASES)
     for s in ("0", "1", "32", "1000", "10000"):
         assert f"spec s = {s}" in CASES
-    for part in ("R.E = 1", "R.E = 0", "N.L = +1e-7", "N.L = -1e-7", "N.L = 0", "N.E = 0", "zero-length normals",
-                 "near-zero normals", "opposite", "zero area", "coincident vertices", "sliver", "sub-pixel",
-                 "pixel centre", "z-fighting", "behind the eye", "straddling", "huge", "tiny", "FOV 1 ", "FOV 179",
-                 "sigma = 0.0001", "sigma = 10", "gamma = 1e-06", "gamma = 1", "no triangle", "covering the screen",
-                 "saturation"):  # fmt: skip
+    for part in (
+        "R.E = 1",
+        "R.E = 0",
+        "N.L = +1e-7",
+        "N.L = -1e-7",
+        "N.L = 0",
+        "N.E = 0",
+        "zero-length normals",
+        "near-zero normals",
+        "opposite",
+        "zero area",
+        "coincident vertices",
+        "sliver",
+        "sub-pixel",
+        "pixel centre",
+        "z-fighting",
+        "behind the eye",
+        "straddling",
+        "huge",
+        "tiny",
+        "FOV 1 ",
+        "FOV 179",
+        "sigma = 0.0001",
+        "sigma = 10",
+        "gamma = 1e-06",
+        "gamma = 1",
+        "no triangle",
+        "covering the screen",
+        "saturation",
+    ):
         assert part in names, part
 
 
@@ -134,8 +159,11 @@ def test_sign_rule_boundary_passes_no_gradient():
         scene, _, image = render(name)
         ambient_only = np.float32(scene.material.ka[0] * scene.ambient[0])
         assert bool(np.any(image[..., 0] != ambient_only)) == lit  # exactly: N.L = 1e-7 adds 4e-8
-        grad = jax.grad(lambda L: diffgz.render(scene.replace(lights=diffgz.Lights(L, scene.lights.color))).sum())(
-            scene.lights.direction)  # fmt: skip
+        grad = jax.grad(
+            lambda L: diffgz.render(
+                scene.replace(lights=diffgz.Lights(L, scene.lights.color))
+            ).sum()
+        )(scene.lights.direction)
         assert bool(np.any(np.asarray(grad) != 0)) == lit
 
 
@@ -145,10 +173,17 @@ def test_saturated_pixels_pass_no_gradient():
     scene, frags, image = render("saturation: light colours 10")
     covered = np.asarray(frags.background) == 0
     assert np.all(image[covered] == 1)
-    g = jax.grad(lambda kd, c: diffgz.render(scene.replace(
-        material=diffgz.Material(scene.material.ka, kd, scene.material.ks, scene.material.spec),
-        lights=diffgz.Lights(scene.lights.direction, c))).sum(), argnums=(0, 1))(
-        scene.material.kd, scene.lights.color)  # fmt: skip
+    g = jax.grad(
+        lambda kd, c: diffgz.render(
+            scene.replace(
+                material=diffgz.Material(
+                    scene.material.ka, kd, scene.material.ks, scene.material.spec
+                ),
+                lights=diffgz.Lights(scene.lights.direction, c),
+            )
+        ).sum(),
+        argnums=(0, 1),
+    )(scene.material.kd, scene.lights.color)
     assert all(np.all(np.asarray(x) == 0) for x in g)
 
 

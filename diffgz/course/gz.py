@@ -142,16 +142,20 @@ def _attribute_lists(numAttributes, nameList, valueList, call):
     if isinstance(numAttributes, bool) or not isinstance(numAttributes, int) or numAttributes < 0:
         raise GzError(f"{call}: numAttributes must be a non-negative int, got {numAttributes!r}")
     if len(nameList) < numAttributes or len(valueList) < numAttributes:
-        raise GzError(f"{call}: {numAttributes} attributes but {len(nameList)} names "
-                      f"and {len(valueList)} values")  # fmt: skip
+        raise GzError(
+            f"{call}: {numAttributes} attributes but {len(nameList)} names "
+            f"and {len(valueList)} values"
+        )
     return list(zip(nameList[:numAttributes], valueList[:numAttributes]))
 
 
 def _frame_state_fixed(render: GzRender, what: str):
     if render.positions:
-        raise GzError(f"{what} after the first triangle of the frame: diffgz renders a frame "
-                      "with one camera, matrix stack, lights and material; flush the display "
-                      "first")  # fmt: skip
+        raise GzError(
+            f"{what} after the first triangle of the frame: diffgz renders a frame "
+            "with one camera, matrix stack, lights and material; flush the display "
+            "first"
+        )
 
 
 # ------------------------------------------------------------------------- display
@@ -166,8 +170,9 @@ def GzNewFrameBuffer(width: int, height: int) -> bytearray:
 def _check_size(width, height, call):
     for v in (width, height):
         if isinstance(v, bool) or not isinstance(v, int) or not 1 <= v <= MAX_RES:
-            raise GzError(f"{call}: display size must be integers in 1..{MAX_RES}, "
-                          f"got {width!r} x {height!r}")  # fmt: skip
+            raise GzError(
+                f"{call}: display size must be integers in 1..{MAX_RES}, got {width!r} x {height!r}"
+            )
 
 
 def GzNewDisplay(xRes: int, yRes: int) -> GzDisplay:
@@ -223,8 +228,10 @@ def GzFlushDisplay2FrameBuffer(framebuffer: bytearray, display: GzDisplay) -> in
     """Copy the display into the frame buffer as 8-bit BGR (``intensity >> 4``)."""
     rgb = (_flush(display) >> 4).astype(np.uint8)
     if len(framebuffer) != rgb.size:
-        raise GzError(f"GzFlushDisplay2FrameBuffer: frame buffer of {len(framebuffer)} bytes "
-                      f"for a {display.xres} x {display.yres} display")  # fmt: skip
+        raise GzError(
+            f"GzFlushDisplay2FrameBuffer: frame buffer of {len(framebuffer)} bytes "
+            f"for a {display.xres} x {display.yres} display"
+        )
     framebuffer[:] = rgb[..., ::-1].tobytes()
     return GZ_SUCCESS
 
@@ -275,8 +282,10 @@ def GzPushMatrix(render_: GzRender, matrix) -> int:
         raise GzError("GzPushMatrix before GzBeginRender: the camera matrices come first")
     _frame_state_fixed(render_, "GzPushMatrix")
     if CAMERA_MATRICES + len(render_.matrices) >= MATLEVELS:
-        raise GzError(f"GzPushMatrix: matrix stack overflow (MATLEVELS = {MATLEVELS}, "
-                      f"{CAMERA_MATRICES} of them the camera's)")  # fmt: skip
+        raise GzError(
+            f"GzPushMatrix: matrix stack overflow (MATLEVELS = {MATLEVELS}, "
+            f"{CAMERA_MATRICES} of them the camera's)"
+        )
     render_.matrices.append(_matrix(matrix, "GzPushMatrix"))
     return GZ_SUCCESS
 
@@ -318,8 +327,10 @@ def GzPutAttribute(render_: GzRender, numAttributes: int, nameList, valueList) -
             render_.spec = float(value)
         elif token == GZ_INTERPOLATE:
             if value not in _INTERP_NAMES or isinstance(value, bool):
-                raise GzError(f"GZ_INTERPOLATE: expected GZ_FLAT (0), GZ_COLOR (1) or "
-                              f"GZ_NORMALS (2), got {value!r}")  # fmt: skip
+                raise GzError(
+                    f"GZ_INTERPOLATE: expected GZ_FLAT (0), GZ_COLOR (1) or "
+                    f"GZ_NORMALS (2), got {value!r}"
+                )
             render_.interp_mode = int(value)
         else:
             raise GzError(f"GzPutAttribute: unknown token {token!r}")
@@ -352,8 +363,9 @@ def _vertices(value, what):
     except (TypeError, ValueError):
         raise GzError(f"GzPutTriangle {what}: expected 3 vertices of 3 numbers") from None
     if arr.shape != (3, 3) or not np.all(np.isfinite(arr)):
-        raise GzError(f"GzPutTriangle {what}: expected 3 vertices of 3 finite numbers, "
-                      f"got shape {arr.shape}")  # fmt: skip
+        raise GzError(
+            f"GzPutTriangle {what}: expected 3 vertices of 3 finite numbers, got shape {arr.shape}"
+        )
     return arr
 
 

@@ -62,8 +62,10 @@ class Fragments(eqx.Module):
             raise ValueError(f"Fragments.layout must be one of {LAYOUTS}, got {self.layout!r}")
         listed = self.layout != "dense"
         if listed != (self.pixel is not None) or listed != (self.image_shape is not None):
-            raise ValueError(f"Fragments.layout {self.layout!r}: pixel and image_shape are set "
-                             "for listed rows and only for them")  # fmt: skip
+            raise ValueError(
+                f"Fragments.layout {self.layout!r}: pixel and image_shape are set "
+                "for listed rows and only for them"
+            )
 
     @property
     def listed(self) -> bool:
@@ -76,8 +78,19 @@ def rows_structure(n_triangles: int, image_shape: tuple, K: int, soft: bool):
     not), made without any fragments: to rebuild them from their leaves, as a program kept
     on disk returns them (``diffgz.programs.compact``)."""
     x = 0  # a stand-in leaf
-    rows = Fragments(x, x, x, x, x, x, n_triangles, x if soft else None, x, tuple(image_shape),
-                     "slots" if K > 1 else "rows")  # fmt: skip
+    rows = Fragments(
+        x,
+        x,
+        x,
+        x,
+        x,
+        x,
+        n_triangles,
+        x if soft else None,
+        x,
+        tuple(image_shape),
+        "slots" if K > 1 else "rows",
+    )
     return jax.tree_util.tree_structure(rows)
 
 
@@ -168,7 +181,7 @@ def list_rows(fragments: Fragments, size: int) -> Fragments:
         depth=take(fragments.depth, 1),
         background=(
             jnp.zeros(size, fragments.weight.dtype) if K > 1 else take(fragments.background, 1)
-        ),  # fmt: skip
+        ),
         truncated=fragments.truncated,
         n_triangles=fragments.n_triangles,
         sign_width=fragments.sign_width,

@@ -70,8 +70,10 @@ def _ffi_version():
     try:
         with open(os.path.join(jax.ffi.include_dir(), "xla", "ffi", "api", "c_api.h")) as f:
             text = f.read()
-        return tuple(int(re.search(rf"#define XLA_FFI_API_{part} (\d+)", text).group(1))
-                     for part in ("MAJOR", "MINOR"))  # fmt: skip
+        return tuple(
+            int(re.search(rf"#define XLA_FFI_API_{part} (\d+)", text).group(1))
+            for part in ("MAJOR", "MINOR")
+        )
     except (OSError, AttributeError):
         return None
 
@@ -187,9 +189,11 @@ if available:
             # a box of a few columns is walked whole (the bound would cost more than it saves).
             narrow = x_hi - x_lo >= NARROW_FROM
             size = _coordinate_size(x.T, y.T, t, width, height) if narrow else 0.0
-            edges = ((A0, B0, xu0, yu0, _slack(A0, B0, 1.0, size)),
-                     (A1, B1, xu1, yu1, _slack(A1, B1, 1.0, size)),
-                     (A2, B2, xu2, yu2, _slack(A2, B2, 1.0, size)))  # fmt: skip
+            edges = (
+                (A0, B0, xu0, yu0, _slack(A0, B0, 1.0, size)),
+                (A1, B1, xu1, yu1, _slack(A1, B1, 1.0, size)),
+                (A2, B2, xu2, yu2, _slack(A2, B2, 1.0, size)),
+            )
             for py in range(y_lo, y_hi + 1):
                 first, last = _row_span(edges, py, x_lo, x_hi) if narrow else (x_lo, x_hi)
                 fy = offsets[py]
@@ -197,9 +201,11 @@ if available:
                 z_row = z0 + zy * (fy - y0)
                 for px in range(first, last + 1):
                     fx = offsets[px]
-                    if (_passes((Ac0 * (fx - xu0) + r0) * s0, tl0)
-                            and _passes((Ac1 * (fx - xu1) + r1) * s1, tl1)
-                            and _passes((Ac2 * (fx - xu2) + r2) * s2, tl2)):  # fmt: skip
+                    if (
+                        _passes((Ac0 * (fx - xu0) + r0) * s0, tl0)
+                        and _passes((Ac1 * (fx - xu1) + r1) * s1, tl1)
+                        and _passes((Ac2 * (fx - xu2) + r2) * s2, tl2)
+                    ):
                         zp = z_row + zx * (fx - x0)
                         pix = py * width + px
                         if zp < zbuf[pix]:
@@ -236,9 +242,31 @@ if available:
         return A, B, xa, ya, (float(reach) + 1.0) * length + size * (abs(float(A)) + abs(float(B)))
 
     @_jit
-    def _soft_select(xa, ya, ex, ey, inv_length2, inv_area2, z, ok, n_tiles, box_lo, box_hi,
-                     offsets, width, height, near, far, sigma, reach, lo, scale, levels,
-                     packed, best_tri):  # fmt: skip
+    def _soft_select(
+        xa,
+        ya,
+        ex,
+        ey,
+        inv_length2,
+        inv_area2,
+        z,
+        ok,
+        n_tiles,
+        box_lo,
+        box_hi,
+        offsets,
+        width,
+        height,
+        near,
+        far,
+        sigma,
+        reach,
+        lo,
+        scale,
+        levels,
+        packed,
+        best_tri,
+    ):
         """soft.select_soft's candidates, one triangle at a time: best_tri (H * W, K + 1)
         gets, per pixel, the K + 1 triangles of largest selection key, best first (keys
         quantised as select_top packs them when ``packed``; ties to the earlier one). The
@@ -274,9 +302,11 @@ if available:
                 _line_scale(ex2, ey2, ia),
             )
             deep = float(sigma) + size
-            edges = (_soft_line(xa0, ya0, ex0, ey0, sign, reach, size),
-                     _soft_line(xa1, ya1, ex1, ey1, sign, reach, size),
-                     _soft_line(xa2, ya2, ex2, ey2, sign, reach, size))  # fmt: skip
+            edges = (
+                _soft_line(xa0, ya0, ex0, ey0, sign, reach, size),
+                _soft_line(xa1, ya1, ex1, ey1, sign, reach, size),
+                _soft_line(xa2, ya2, ex2, ey2, sign, reach, size),
+            )
             for py in range(box_lo[t, 1], box_hi[t, 1] + 1):
                 fy = offsets[py]
                 first, last = _row_span(edges, py, box_lo[t, 0], box_hi[t, 0])
@@ -288,9 +318,13 @@ if available:
                     if b0 * h0 > deep and b1 * h1 > deep and b2 * h2 > deep:
                         u = one  # d >= sigma: the coverage is 1, whatever d's rounding
                     else:
-                        m = min(min(_soft_distance2(xa0, ya0, ex0, ey0, il0, fx, fy, zero, one),
-                                    _soft_distance2(xa1, ya1, ex1, ey1, il1, fx, fy, zero, one)),
-                                _soft_distance2(xa2, ya2, ex2, ey2, il2, fx, fy, zero, one))  # fmt: skip
+                        m = min(
+                            min(
+                                _soft_distance2(xa0, ya0, ex0, ey0, il0, fx, fy, zero, one),
+                                _soft_distance2(xa1, ya1, ex1, ey1, il1, fx, fy, zero, one),
+                            ),
+                            _soft_distance2(xa2, ya2, ex2, ey2, il2, fx, fy, zero, one),
+                        )
                         dist = np.sqrt(m) if m > 0 else zero
                         d = dist if (b0 > 0 and b1 > 0 and b2 > 0) else -dist
                         if not d > -reach:
@@ -410,8 +444,19 @@ if available:
         valid, box_lo, box_hi = _hard_boxes(
             x, y, z, area2, _buffer(frame, _ARGS, 2, _I32), width, height
         )
-        _zbuffer(x, y, z, area2, valid, box_lo, box_hi, _arange(max(width, height), like), width, height,
-                 winner)  # fmt: skip
+        _zbuffer(
+            x,
+            y,
+            z,
+            area2,
+            valid,
+            box_lo,
+            box_hi,
+            _arange(max(width, height), like),
+            width,
+            height,
+            winner,
+        )
         return 0
 
     @_jit
@@ -427,12 +472,31 @@ if available:
         out = _buffer(frame, _RETS, 0, _I32)
         best_tri = out.reshape((width * height, out.size // (width * height)))
         best_tri[:] = T
-        _soft_select(edges[0], edges[1], edges[2], edges[3], edges[4],
-                     inv_area2, z, _buffer(frame, _ARGS, 7, _I32),
-                     _buffer(frame, _ARGS, 8, _I32), _buffer(frame, _ARGS, 9, _I32).reshape((T, 2)),
-                     _buffer(frame, _ARGS, 10, _I32).reshape((T, 2)),
-                     _arange(max(width, height, 16), like), width, height, near, far, sigma,
-                     reach, lo, scale, levels, packed != 0, best_tri)  # fmt: skip
+        _soft_select(
+            edges[0],
+            edges[1],
+            edges[2],
+            edges[3],
+            edges[4],
+            inv_area2,
+            z,
+            _buffer(frame, _ARGS, 7, _I32),
+            _buffer(frame, _ARGS, 8, _I32),
+            _buffer(frame, _ARGS, 9, _I32).reshape((T, 2)),
+            _buffer(frame, _ARGS, 10, _I32).reshape((T, 2)),
+            _arange(max(width, height, 16), like),
+            width,
+            height,
+            near,
+            far,
+            sigma,
+            reach,
+            lo,
+            scale,
+            levels,
+            packed != 0,
+            best_tri,
+        )
         return 0
 
     @_jit
@@ -484,8 +548,9 @@ def _target(kind: str, dtype=None) -> str:
 
 @functools.cache
 def _register(key: str) -> str:
-    handler = numba.cfunc(numba.types.intp(numba.types.CPointer(numba.types.int64)), cache=True,
-                          error_model="numpy")(_HANDLERS[key])  # fmt: skip
+    handler = numba.cfunc(
+        numba.types.intp(numba.types.CPointer(numba.types.int64)), cache=True, error_model="numpy"
+    )(_HANDLERS[key])
     new_capsule = _CAPSULE(("PyCapsule_New", ctypes.pythonapi))
     capsule = new_capsule(handler.address, b"xla._CUSTOM_CALL_TARGET", None)
     _LIVE[key] = handler  # the compiled code must outlive every program that calls it
@@ -544,12 +609,25 @@ def soft_candidates(bins, setup, near, far, sigma, reach, K: int, width: int, he
     dtype = bins.x.dtype
     i32 = lambda a: a.astype(jnp.int32)  # noqa: E731
     stack = jnp.stack  # the set-up's per-edge tuples as (3, T) arrays
-    numbers = jnp.stack([jnp.asarray(v).astype(dtype)
-                         for v in (near, far, sigma, reach, lo, scale)])  # fmt: skip
+    numbers = jnp.stack(
+        [jnp.asarray(v).astype(dtype) for v in (near, far, sigma, reach, lo, scale)]
+    )
     sizes = np.array([width, height, levels, packed], np.int32)
-    args = (stack(setup.xa), stack(setup.ya), stack(setup.ex), stack(setup.ey), stack(setup.inv_length2),
-            setup.inv_area2, stack(setup.z), i32(setup.ok), i32(bins.n_tiles), i32(bins.box_lo),
-            i32(bins.box_hi), numbers, sizes)  # fmt: skip
+    args = (
+        stack(setup.xa),
+        stack(setup.ya),
+        stack(setup.ex),
+        stack(setup.ey),
+        stack(setup.inv_length2),
+        setup.inv_area2,
+        stack(setup.z),
+        i32(setup.ok),
+        i32(bins.n_tiles),
+        i32(bins.box_lo),
+        i32(bins.box_hi),
+        numbers,
+        sizes,
+    )
     result = jax.ShapeDtypeStruct((width * height, K + 1), jnp.int32)
     return _call(_target("soft", dtype), result, *args)
 

@@ -31,8 +31,17 @@ class SoftSelection(eqx.Module):
     truncated: Int[Array, ""]
 
 
-def select_soft(screen, in_front, width: int, height: int, *, sigma, K: int,
-                tile: int = DEFAULT_TILE, chunk: int | None = None) -> SoftSelection:  # fmt: skip
+def select_soft(
+    screen,
+    in_front,
+    width: int,
+    height: int,
+    *,
+    sigma,
+    K: int,
+    tile: int = DEFAULT_TILE,
+    chunk: int | None = None,
+) -> SoftSelection:
     """Soft-mode binning and candidate choice (``coverage`` module docstring).
 
     Triangles are binned with their bounding boxes grown by sigma * CUTOFF pixels, where
@@ -155,8 +164,18 @@ def soft_fragments(screen, selection: SoftSelection, sigma, gamma) -> Fragments:
     )
 
 
-def rasterize_soft(screen, in_front, width: int, height: int, *, sigma, gamma, K: int,
-                   tile: int = DEFAULT_TILE, chunk: int | None = None) -> Fragments:  # fmt: skip
+def rasterize_soft(
+    screen,
+    in_front,
+    width: int,
+    height: int,
+    *,
+    sigma,
+    gamma,
+    K: int,
+    tile: int = DEFAULT_TILE,
+    chunk: int | None = None,
+) -> Fragments:
     """Soft-coverage rasterization: K dense fragments per pixel (``select_soft``, then
     ``soft_fragments`` evaluates the chosen K differentiably)."""
     if screen.shape[0] == 0:
