@@ -21,8 +21,9 @@ HERE = Path(__file__).resolve().parent
 def refresh(path: Path) -> float:
     nb = nbformat.read(path, as_version=4)
     t0 = time.perf_counter()
-    nbclient.NotebookClient(nb, timeout=900, kernel_name="python3",
-                            resources={"metadata": {"path": str(HERE)}}).execute()  # fmt: skip
+    nbclient.NotebookClient(
+        nb, timeout=900, kernel_name="python3", resources={"metadata": {"path": str(HERE)}}
+    ).execute()
     for cell in nb.cells:  # no machine-specific noise in the diff
         cell.get("metadata", {}).pop("execution", None)
     nbformat.write(nb, path)
