@@ -30,18 +30,31 @@ def timed(fn, *args, repeats=20):
     return timed_side_by_side([(fn, args)], repeats)[0]
 
 
-def timed_side_by_side(calls, repeats=20):
+def timed_side_by_side(calls, repeats=20, paired=False):
     """[(first-call seconds, median warm seconds)] for calls [(fn, args)], the warm calls
     interleaved (one of each per round), so that the machine's drift over the run falls on
-    every row alike and the ratios between rows are fair."""
+    every row alike and the ratios between rows are fair.
+
+    Each round runs the calls in a new order (a fixed-seed shuffle): in a fixed order, a call
+    is favoured or penalised by the one before it (caches, the allocator). paired: the calls
+    are pairs to compare (0 with 1, 2 with 3, ...), run back to back, each first in every
+    other round. HEAD against itself (``bench.before_after --in-process``, paired) gave 0.84
+    to 1.14 over the rows in a fixed order, and 0.98 to 1.05 paired."""
     first = []
     for fn, args in calls:
         t0 = time.perf_counter()
         jax.block_until_ready(fn(*args))
         first.append(time.perf_counter() - t0)
     times = [[] for _ in calls]
-    for _ in range(repeats):
-        for i, (fn, args) in enumerate(calls):
+    rng = np.random.default_rng(0)
+    for r in range(repeats):
+        if paired:
+            side = [(0, 1), (1, 0)][r % 2]
+            order = [2 * p + k for p in rng.permutation(len(calls) // 2) for k in side]
+        else:
+            order = rng.permutation(len(calls))
+        for i in order:
+            fn, args = calls[i]
             t0 = time.perf_counter()
             jax.block_until_ready(fn(*args))
             times[i].append(time.perf_counter() - t0)

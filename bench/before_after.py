@@ -19,7 +19,8 @@ On the 2-core machine the same code varies by up to 1.8 times from one process t
 the ranges, and take a ratio within them as no change.
 
 --in-process runs both sides in this process instead, their calls interleaved one of each
-per round, so that the machine's state falls on both alike: REV's diffgz is copied out of
+per round in a new order each round, so that the machine's state and the order fall on
+both alike: REV's diffgz is copied out of
 git (``git archive``) and imported as ``diffgz_before`` (its absolute imports and its CPU
 kernels' FFI names renamed to match). That needs REV's kernels to be FFI targets (since
 the raster package's kernels, 2026-12-16); the compile column is then each side's first
@@ -39,7 +40,6 @@ import subprocess
 import sys
 import tarfile
 import tempfile
-import time
 from pathlib import Path
 
 import numpy as np
@@ -133,6 +133,7 @@ def _importable_copy(rev: str, where: Path) -> str:
 def _in_process(args, head, scene_file) -> int:
     import diffgz
 
+    from bench._common import timed_side_by_side
     from bench._cost_rows import cost_rows
 
     with tempfile.TemporaryDirectory() as tmp:
@@ -153,8 +154,9 @@ def _in_process(args, head, scene_file) -> int:
                 tables[side] = cost_rows(scene, dict(sigma=SIGMA, gamma=GAMMA, K=K), package)
         finally:
             sys.path.remove(tmp)
-        pairs = [[(_jitted(fn), a) for _, fn, a in pair] for pair in zip(*tables.values())]
-        times = _alternated(pairs, args.repeats)
+        pairs = zip(tables["before"], tables["after"])
+        calls = [(_jitted(fn), a) for pair in pairs for _, fn, a in pair]
+        times = timed_side_by_side(calls, args.repeats, paired=True)
     from bench._common import machine
 
     name = Path(scene_file).stem if scene_file else "torus"
@@ -162,7 +164,7 @@ def _in_process(args, head, scene_file) -> int:
         f"before: {args.rev}, after: {head} (this tree, uncommitted changes included); {name} at "
         f"{args.size}x{args.size}, float32, soft sigma {SIGMA} px, gamma {GAMMA}, K {K}; "
         f"{machine()}; one process, medians of {args.repeats} rounds, the two sides' calls "
-        f"interleaved, in turn first"
+        f"interleaved in a new order each round"
     )
     header = f"{'':<41} {'before ms':>9} {'after ms':>9} {'after/before':>12} {'first call s':>13}"
     print(header + "\n" + "-" * len(header))
@@ -171,28 +173,6 @@ def _in_process(args, head, scene_file) -> int:
         print(f"{label:<41} {b * 1e3:>9.2f} {a * 1e3:>9.2f} {a / b:>12.2f} "
               f"{fb:>6.1f},{fa:>6.1f}")  # fmt: skip
     return 0
-
-
-def _alternated(pairs, rounds):
-    """[(first-call s, median warm s)] for each side of each pair of calls [(fn, args)] x 2,
-    flattened: every round runs each pair, the before side first in even rounds and the
-    after side first in odd ones, so that neither side always runs second."""
-    import jax
-
-    first, warm = [], [[] for _ in range(2 * len(pairs))]
-    for pair in pairs:
-        for fn, a in pair:
-            t0 = time.perf_counter()
-            jax.block_until_ready(fn(*a))
-            first.append(time.perf_counter() - t0)
-    for r in range(rounds):
-        for i, pair in enumerate(pairs):
-            for side in (0, 1) if r % 2 == 0 else (1, 0):
-                fn, a = pair[side]
-                t0 = time.perf_counter()
-                jax.block_until_ready(fn(*a))
-                warm[2 * i + side].append(time.perf_counter() - t0)
-    return [(f, float(np.median(w))) for f, w in zip(first, warm)]
 
 
 def _jitted(fn):

@@ -8,7 +8,8 @@ material and lights, interleaved, float32.
 
 The scene is the course's teapot (pot4.cam.p, Phong, 256 x 256) from ../shared, or the
 built-in torus where it is absent. The ratio is the one to read: the two programs run side
-by side, so the machine's drift falls on both.
+by side, each first in every other round (``bench._common.timed_side_by_side``), so that the
+machine's drift and the order fall on both alike.
 """
 
 from __future__ import annotations
@@ -44,7 +45,7 @@ def main():
         (grad, (p, smoothed)),
         (grad, (p, rule)),
     ]
-    (_, fs), (_, fr), (_, gs), (_, gr) = timed_side_by_side(calls, rounds)
+    (_, fs), (_, fr), (_, gs), (_, gr) = timed_side_by_side(calls, rounds, paired=True)
     print(f"soft re-shade, smoothed sign rule against the rule, float32, {machine()}")
     print(f"scene: {name}, 256x256, {smoothed.tri.shape[0]} rows; medians of {rounds} rounds")
     print(f"{'row':<24} {'smoothed ms':>12} {'rule ms':>9} {'ratio':>7}")
