@@ -16,19 +16,13 @@ import diffgz
 
 # bench/ is the script's own folder (not the package: PYTHONPATH is the other checkout's)
 from _common import timed_side_by_side
-from _cost_rows import cost_rows
+from _cost_rows import cost_rows, cost_scene
 
 
 def main():
     size, repeats, sigma, gamma, K = sys.argv[1:6]
     scene_file = sys.argv[6] if len(sys.argv) > 6 else ""
-    if scene_file:
-        scene = diffgz.load_scene(scene_file)
-    else:
-        from diffgz.presets import default_scene
-
-        scene = default_scene()
-    scene = scene.replace(width=int(size), height=int(size))
+    scene = cost_scene(scene_file, int(size))
     soft = dict(sigma=float(sigma), gamma=float(gamma), K=int(K))
     table = cost_rows(scene, soft)
     calls = [(eqx.filter_jit(fn), args) for _, fn, args in table]

@@ -21,6 +21,16 @@ def with_shading(s, p):
     return eqx.tree_at(shading_leaves, s, p)
 
 
+def cost_scene(scene_file: str, size: int, package=diffgz):
+    """The scene the rows run on, at size x size: the scene file (the course's teapot), or
+    the package's torus where scene_file is ""."""
+    if scene_file:
+        scene = package.load_scene(scene_file)
+    else:
+        scene = importlib.import_module(f"{package.__name__}.presets").default_scene()
+    return scene.replace(width=size, height=size)
+
+
 def cost_rows(scene, soft: dict, package=diffgz) -> list:
     """[(label, fn, args)]: hard and soft render(), with and without Ks, the soft render's
     gradients, and re-shading fixed hard and soft rasters listed by ``diffgz.compact``.

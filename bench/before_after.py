@@ -74,19 +74,22 @@ def main(argv=None) -> int:
     parser.add_argument("rev", help="the earlier commit (any git revision)")
     parser.add_argument("--size", type=int, default=256, help="image width and height (256)")
     parser.add_argument("--rounds", type=int, default=3, help="processes of each side (3)")
-    parser.add_argument("--repeats", type=int, default=20, help="warm calls a row a process (20)")
+    parser.add_argument(
+        "--repeats",
+        type=int,
+        help="warm calls a row a process (20; with --in-process, rounds: 100)",
+    )
     parser.add_argument(
         "--in-process",
         action="store_true",
-        help="both sides in this process, interleaved (--repeats rounds, 100)",
+        help="both sides in this process, their calls interleaved",
     )
     args = parser.parse_args(argv)
+    args.repeats = args.repeats or (100 if args.in_process else 20)
     git = functools.partial(subprocess.run, cwd=ROOT, capture_output=True, text=True)
     head = git(["git", "rev-parse", "--short", "HEAD"]).stdout.strip()
     scene_file = _scene_file()
     if args.in_process:
-        if "--repeats" not in (argv if argv is not None else sys.argv):
-            args.repeats = 100
         return _in_process(args, head, scene_file)
     with tempfile.TemporaryDirectory() as tmp:
         before = Path(tmp) / "before"
@@ -131,10 +134,11 @@ def _importable_copy(rev: str, where: Path) -> str:
 
 
 def _in_process(args, head, scene_file) -> int:
-    import diffgz
+    import equinox as eqx
 
+    import diffgz
     from bench._common import timed_side_by_side
-    from bench._cost_rows import cost_rows
+    from bench._cost_rows import cost_rows, cost_scene
 
     with tempfile.TemporaryDirectory() as tmp:
         failed = _importable_copy(args.rev, Path(tmp))
@@ -146,25 +150,16 @@ def _in_process(args, head, scene_file) -> int:
             before = importlib.import_module(BEFORE)
             tables = {}
             for side, package in (("before", before), ("after", diffgz)):
-                if scene_file:
-                    scene = package.load_scene(scene_file)
-                else:
-                    scene = importlib.import_module(f"{package.__name__}.presets").default_scene()
-                scene = scene.replace(width=args.size, height=args.size)
+                scene = cost_scene(scene_file, args.size, package)
                 tables[side] = cost_rows(scene, dict(sigma=SIGMA, gamma=GAMMA, K=K), package)
         finally:
             sys.path.remove(tmp)
         pairs = zip(tables["before"], tables["after"])
-        calls = [(_jitted(fn), a) for pair in pairs for _, fn, a in pair]
+        calls = [(eqx.filter_jit(fn), a) for pair in pairs for _, fn, a in pair]
         times = timed_side_by_side(calls, args.repeats, paired=True)
-    from bench._common import machine
-
-    name = Path(scene_file).stem if scene_file else "torus"
     print(
-        f"before: {args.rev}, after: {head} (this tree, uncommitted changes included); {name} at "
-        f"{args.size}x{args.size}, float32, soft sigma {SIGMA} px, gamma {GAMMA}, K {K}; "
-        f"{machine()}; one process, medians of {args.repeats} rounds, the two sides' calls "
-        f"interleaved in a new order each round"
+        f"{_heading(args, head, scene_file)}; one process, medians of {args.repeats} rounds, "
+        "the two sides' calls interleaved in a new order each round"
     )
     header = f"{'':<41} {'before ms':>9} {'after ms':>9} {'after/before':>12} {'first call s':>13}"
     print(header + "\n" + "-" * len(header))
@@ -175,23 +170,24 @@ def _in_process(args, head, scene_file) -> int:
     return 0
 
 
-def _jitted(fn):
-    import equinox as eqx
+def _heading(args, head, scene_file) -> str:
+    """What both tables say first: the two sides, the scene and the machine."""
+    from bench._common import machine
 
-    return eqx.filter_jit(fn)
+    name = Path(scene_file).stem if scene_file else "torus"
+    return (
+        f"before: {args.rev}, after: {head} (this tree, uncommitted changes included); "
+        f"{name} at {args.size}x{args.size}, float32, soft sigma {SIGMA} px, gamma {GAMMA}, "
+        f"K {K}; {machine()}"
+    )
 
 
 def _table(args, head, scene_file, runs):
     """Per row: the median over the rounds of each side's warm ms, with the rounds' range, the
     ratio of the medians, and each side's median first call (a compile)."""
-    from bench._common import machine
-
-    name = Path(scene_file).stem if scene_file else "torus"
     print(
-        f"before: {args.rev}, after: {head} (this tree, uncommitted changes included); {name} at "
-        f"{args.size}x{args.size}, float32, soft sigma {SIGMA} px, gamma {GAMMA}, K {K}; "
-        f"{machine()}; medians over {args.rounds} alternating processes a side, each the "
-        f"median of {args.repeats} warm calls"
+        f"{_heading(args, head, scene_file)}; medians over {args.rounds} alternating processes "
+        f"a side, each the median of {args.repeats} warm calls"
     )
     header = (f"{'':<41} {'before ms':>9} {'(range)':>13} {'after ms':>9} {'(range)':>13} "
               f"{'after/before':>12} {'compile s':>11}")  # fmt: skip
