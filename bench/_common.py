@@ -61,11 +61,11 @@ def timed_side_by_side(calls, repeats=20, paired=False):
     return [(f, float(np.median(t))) for f, t in zip(first, times)]
 
 
-def parse_repeats(doc: str, quick_help: str) -> tuple[int, bool]:
-    """(repeats, quick) from the command line: --quick for 5 rounds instead of 20."""
+def parse_repeats(doc: str, quick_help: str, full: int = 20, few: int = 5) -> tuple[int, bool]:
+    """(repeats, quick) from the command line: --quick for ``few`` rounds instead of ``full``."""
     import argparse
 
     parser = argparse.ArgumentParser(description=doc.split("\n")[0])
     parser.add_argument("--quick", action="store_true", help=quick_help)
     quick = parser.parse_args().quick
-    return (5 if quick else 20), quick
+    return (few if quick else full), quick

@@ -14,21 +14,17 @@ machine's drift and the order fall on both alike.
 
 from __future__ import annotations
 
-import argparse
-
 import equinox as eqx
 import jax
 import jax.numpy as jnp
 
 import diffgz
-from bench._common import machine, timed_side_by_side
+from bench._common import machine, parse_repeats, timed_side_by_side
 from diffgz.data import teapot_or_torus
 
 
 def main():
-    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    parser.add_argument("--quick", action="store_true", help="50 rounds instead of 200")
-    rounds = 50 if parser.parse_args().quick else 200
+    rounds, _ = parse_repeats(__doc__, "50 rounds instead of 200", full=200, few=50)
     scene, name = teapot_or_torus(256, "normals")
     smoothed = diffgz.compact(diffgz.rasterize(scene, "soft"))
     rule = eqx.tree_at(lambda f: f.sign_width, smoothed, None, is_leaf=lambda x: x is None)
