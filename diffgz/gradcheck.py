@@ -312,26 +312,25 @@ class Suite:
             def loss(p, geometry, scene, sigma, gamma):
                 s = with_params(scene, p)
                 s = eqx.tree_at(lambda q: (q.mesh.positions, q.mesh.normals), s, geometry)
-                return jnp.sum(w * image(s, sigma, gamma))
+                img = image(s, sigma, gamma)
+                return jnp.sum(w * img), img
 
-            def forward(scene, sigma, gamma):
-                return image(scene, sigma, gamma)
-
-            grad = jax.jit(jax.grad(loss, argnums=(0, 1)))
-            batched = jax.jit(jax.vmap(loss, in_axes=(0, 0, None, None, None)))
-            self._cache[key] = (jax.jit(forward), grad, batched)
+            # The image comes out of the gradient's program: one compilation for both.
+            grad = jax.jit(jax.grad(loss, argnums=(0, 1), has_aux=True))
+            batched = jax.jit(jax.vmap(lambda *a: loss(*a)[0], in_axes=(0, 0, None, None, None)))
+            self._cache[key] = (grad, batched)
         return self._cache[key]
 
     def run(self, case: Case, mode: str, dtype) -> Row:
         dname = np.dtype(dtype).name
-        forward, grad, _ = self.programs(mode, dtype)
+        grad, _ = self.programs(mode, dtype)
         scene = build_scene(case, dtype)
         sigma, gamma = jnp.asarray(case.sigma, dtype), jnp.asarray(case.gamma, dtype)
-        img = np.asarray(forward(scene, sigma, gamma))
-        assert img.dtype == np.dtype(dtype), (img.dtype, dtype)
         p = shading_params(scene)
         geometry = (scene.mesh.positions, scene.mesh.normals)
-        gp, gg = grad(p, geometry, scene, sigma, gamma)
+        (gp, gg), img = grad(p, geometry, scene, sigma, gamma)
+        img = np.asarray(img)
+        assert img.dtype == np.dtype(dtype), (img.dtype, dtype)
         grads = {
             **{k: np.asarray(v) for k, v in gp.items()},
             "positions": np.asarray(gg[0]),
@@ -346,7 +345,7 @@ class Suite:
 
     def fd_gradient(self, case: Case, mode: str) -> dict:
         """float64 central differences of the loss for every compared component."""
-        _, _, batched = self.programs(mode, jnp.float64)
+        _, batched = self.programs(mode, jnp.float64)
         scene = build_scene(case, jnp.float64)
         sigma, gamma = jnp.asarray(case.sigma, jnp.float64), jnp.asarray(case.gamma, jnp.float64)
         p = {k: np.asarray(v, np.float64) for k, v in shading_params(scene).items()}
