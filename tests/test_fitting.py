@@ -196,16 +196,11 @@ def test_several_targets_share_the_parameters():
 @pytest.mark.slow
 @pytest.mark.parametrize("solver", ["gn", "dogleg", "bfgs", "adam"])
 def test_every_solver_recovers_the_material(solver):
-    scene = default_scene(48, 48)
-    problem = build_problem(scene, synthetic_target(scene), "kd,ks,spec", "kd=0.5,ks=0.5,spec=20")
-    truth = problem.spec.q_of_scene(scene)
-    result = solve(
-        problem,
-        solver,
-        truth=truth,
-        uncertainty=False,
-        max_steps=3000 if solver == "adam" else None,
-    )
+    """The quick report's fit (Ka, Kd, Ks and spec of the teapot at 64 px, or of the torus)
+    by each solver: the programs of test_report_quick and notebook 03, compiled once."""
+    from fitting.report import run_one
+
+    result, _ = run_one(64, "hard", "none", solver, 3000 if solver == "adam" else None)
     assert result.history[-1]["param_error"] < (2e-3 if solver == "adam" else 1e-4)
     assert all(np.isfinite(e["loss"]) for e in result.history)
     times = [e["time_s"] for e in result.history]
@@ -303,13 +298,14 @@ def run_cli(*args, cwd=None):
 def test_cli_fit_writes_the_result(tmp_path, course):
     scene_path, target = (course.scenes / "pot4.cam.p.json"), (course.hw4 / "pot4.cam.p.ppm")
     out = tmp_path / "result.json"
+    # test_reference_material_fit's fit, field for field: the command reads its programs back
     p = run_cli(
         "fit",
         str(scene_path),
         "--target",
         str(target),
         "--fit",
-        "kd,ks,ka,spec",
+        "ka,kd,ks,spec",
         "--init",
         REFERENCE_INIT,
         "--out",

@@ -157,19 +157,21 @@ def _scenes():
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("mode", ["hard", "soft"])
-def test_images_and_gradients_are_finite(mode):
-    def loss(s):  # the image comes out of the gradient's program: one compile a scene
+def test_images_and_gradients_are_finite():
+    def loss(s, mode):
         image = diffgz.render(s, mode)
         return jnp.sum(image**2), image
 
-    both = eqx.filter_jit(eqx.filter_grad(loss, has_aux=True))
+    @eqx.filter_jit
+    def both(scene):  # each mode's image comes out of its gradient: one program a scene
+        return {mode: eqx.filter_grad(loss, has_aux=True)(scene, mode) for mode in ("hard", "soft")}
+
     for name, scene in _scenes():
-        grads, image = both(scene)
-        assert image.shape == (scene.height, scene.width, 3), name
-        assert np.all(np.isfinite(np.asarray(image))), name
-        for leaf in jax.tree_util.tree_leaves(grads):
-            assert np.all(np.isfinite(np.asarray(leaf))), name
+        for mode, (grads, image) in both(scene).items():
+            assert image.shape == (scene.height, scene.width, 3), (name, mode)
+            assert np.all(np.isfinite(np.asarray(image))), (name, mode)
+            for leaf in jax.tree_util.tree_leaves(grads):
+                assert np.all(np.isfinite(np.asarray(leaf))), (name, mode)
 
 
 @pytest.mark.slow
