@@ -7,10 +7,11 @@ of images per machine the frozen code was rendered on, and each scene is compare
 set of this machine: the one recorded for it (``machine()``), or the one whose hard digest
 it reproduces (the first set's machine was not recorded). On a machine with no set, the
 images are compared across machines instead, with a warning: hard floats to HARD_ACROSS,
-soft to SOFT_ACROSS (between the two machines recorded, the soft images differ by up to
-6.2e-4, pot4.p, the fade amplifying rounding; the hard floats' difference is not known, the
-first set having only digests). The course's own 8-bit images are matched on every
-machine by test_reference.
+soft to SOFT_ACROSS. Between the two machines recorded, the soft images differ by up to
+6.2e-4 (pot4.p: the fade amplifies rounding), and by up to 1.03e-5 where a single fragment
+covers a pixel fully, which is shading alone, as in a hard image (the first set has hard
+digests only, so the hard floats' own difference is not known). The course's own 8-bit
+images are matched on every machine by test_reference.
 """
 
 from __future__ import annotations
@@ -22,7 +23,7 @@ import pytest
 from data.freeze_images import NAMES, OUT, digest, machine, renders, sets
 
 SOFT_TOLERANCE = 1e-6
-HARD_ACROSS = 1e-5  # max |difference| of hard floats against another machine's set
+HARD_ACROSS = 5e-5  # max |difference| of hard floats against another machine's set
 SOFT_ACROSS = 2e-3  # ... of soft images
 
 
