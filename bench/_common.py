@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import os
-import platform
 import time
 
 import jax
@@ -11,14 +9,14 @@ import numpy as np
 
 
 def machine() -> str:
-    """The machine, JAX and whether diffgz keeps freed memory (``diffgz.memory``)."""
+    """The machine and JAX (``diffgz.host.describe``) and whether diffgz keeps freed memory
+    (``diffgz.memory``)."""
     import diffgz.pipeline  # noqa: F401  (its import applies the allocator setting)
+    from diffgz.host import describe
     from diffgz.memory import freed_memory_kept
 
-    dev = jax.devices()[0]
     malloc = "freed memory kept" if freed_memory_kept() else "the system's malloc settings"
-    jax_on = f"JAX {jax.__version__} on {dev.platform}"
-    return f"{platform.machine()} {os.cpu_count()} cores, {jax_on}, {malloc}"
+    return f"{describe()}, {malloc}"
 
 
 def timed(fn, *args, repeats=20):

@@ -112,14 +112,10 @@ def main():
     if args.case:
         print(json.dumps(case(*args.case)))
         return
-    import jax
-
     import diffgz
+    from diffgz.host import describe
 
-    print(
-        f"diffgz at scale: the torus, float32, {os.cpu_count()} cores, JAX {jax.__version__}; "
-        f"warm seconds, peak resident MB"
-    )
+    print(f"diffgz at scale: the torus, float32, {describe()}; warm seconds, peak resident MB")
     checkouts = [("this", None)] + ([(str(args.against), args.against)] if args.against else [])
     print("this: " + str(Path(diffgz.__file__).parent.parent))
     header = f"{'checkout':<10} {'triangles':>9} {'size':>5} " + " ".join(

@@ -17,13 +17,10 @@ machine it runs on; compile time is shown apart.
 from __future__ import annotations
 
 import csv
-import os
-import platform
 from pathlib import Path
 
-import jax
-
 from diffgz import data
+from diffgz.host import describe
 from diffgz.progress import Progress
 
 from .problem import build_problem, synthetic_target
@@ -65,10 +62,7 @@ def run_report(
     noises = ("none", "8-bit")
     steps = {"adam": 1500 if quick else 3000, "bfgs": 200 if quick else 500}
     summary, history_rows = [], []
-    platform_name = jax.devices()[0].platform
-    machine = (
-        f"{platform.machine()} {os.cpu_count()} cores, JAX {jax.__version__} on {platform_name}"
-    )
+    machine = describe()
     print(f"fitting report: {FIT} from {INIT}; float32; {machine}")
     scene_name = None
     grid = [

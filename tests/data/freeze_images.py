@@ -49,26 +49,13 @@ def digest(image) -> str:
 
 def machine() -> str:
     """What the float bits depend on besides the code: the architecture, the CPU as LLVM
-    names it (XLA's and Numba's code generators target it), and jaxlib's version."""
+    names it (``diffgz.host.cpu_name``: XLA's and Numba's code generators target it), and
+    jaxlib's version."""
     import jaxlib
 
-    try:
-        import llvmlite.binding as llvm
+    from diffgz.host import cpu_name
 
-        cpu = llvm.get_host_cpu_name()
-    except ImportError:
-        cpu = _model_name()
-    return f"{platform.machine()} {cpu}, jaxlib {jaxlib.__version__}"
-
-
-def _model_name() -> str:
-    try:
-        for line in pathlib.Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "unknown cpu"
+    return f"{platform.machine()} {cpu_name()}, jaxlib {jaxlib.__version__}"
 
 
 def sets(frozen) -> list[dict]:
