@@ -27,11 +27,15 @@ def cpu_name() -> str:
     return platform.processor() or "unknown cpu"
 
 
+def cpu() -> str:
+    """The architecture and ``cpu_name`` ("x86_64 znver5")."""
+    return f"{platform.machine()} {cpu_name()}"
+
+
 def describe() -> str:
     """One line: architecture, CPU, cores, JAX's version and the platform it runs on
     ("x86_64 znver5, 2 cores, JAX 0.10.2 on cpu")."""
     import jax
 
     where = jax.devices()[0].platform
-    cpu = f"{platform.machine()} {cpu_name()}, {os.cpu_count()} cores"
-    return f"{cpu}, JAX {jax.__version__} on {where}"
+    return f"{cpu()}, {os.cpu_count()} cores, JAX {jax.__version__} on {where}"

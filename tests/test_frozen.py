@@ -32,23 +32,24 @@ def frozen():
     return sets(np.load(OUT))
 
 
-def _this_machines(saved, name, hard, here):
+def _this_machines(saved, name, hard_digest, here):
     """The set rendered on machine ``here``: recorded as it, else the one whose digest of
-    ``name`` this hard image has; None where there is none."""
+    ``name`` is this hard image's; None where there is none."""
     for s in saved:
         if s["machine"] == here:
             return s
-    return next((s for s in saved if s["hard_sha256"][name] == digest(hard)), None)
+    return next((s for s in saved if s["hard_sha256"][name] == hard_digest), None)
 
 
 def compare(name, hard, soft, saved, here):
     """(the set compared with, or None where none is this machine's; what differs, one
     line each, empty where the images are those of the frozen code)."""
-    same = _this_machines(saved, name, hard, here)
+    hard_digest = digest(hard)
+    same = _this_machines(saved, name, hard_digest, here)
     if same is not None:
         where = f"{same['commit'][:7]}'s on {same['machine']}"
         problems = []
-        if digest(hard) != same["hard_sha256"][name]:
+        if hard_digest != same["hard_sha256"][name]:
             problems.append(f"{name}: hard image differs from {where}")
         err = float(np.max(np.abs(soft - same["soft"][name])))
         if not err <= SOFT_TOLERANCE:

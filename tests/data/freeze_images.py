@@ -21,7 +21,6 @@ from __future__ import annotations
 import argparse
 import hashlib
 import pathlib
-import platform
 import subprocess
 
 import numpy as np
@@ -49,27 +48,25 @@ def digest(image) -> str:
 
 def machine() -> str:
     """What the float bits depend on besides the code: the architecture, the CPU as LLVM
-    names it (``diffgz.host.cpu_name``: XLA's and Numba's code generators target it), and
+    names it (``diffgz.host.cpu``: XLA's and Numba's code generators target it), and
     jaxlib's version."""
     import jaxlib
 
-    from diffgz.host import cpu_name
+    from diffgz.host import cpu
 
-    return f"{platform.machine()} {cpu_name()}, jaxlib {jaxlib.__version__}"
+    return f"{cpu()}, jaxlib {jaxlib.__version__}"
 
 
 def sets(frozen) -> list[dict]:
     """The saved sets of a loaded file, each {"commit", "machine", "hard_sha256": {name:
     digest}, "soft": {name: image}, "hard": {name: image} or None}."""
     out = []
-    for i in range(int(frozen["sets"]) if "sets" in frozen else 1):
-        prefix = f"set{i}/" if "sets" in frozen else ""
-        key = f"{prefix}machine"
-        commit = f"{prefix}commit" if f"{prefix}commit" in frozen else "commit"
+    for i in range(int(frozen["sets"])):
+        prefix = f"set{i}/"
         out.append(
             {
-                "commit": str(frozen[commit]),
-                "machine": str(frozen[key]) if key in frozen else UNRECORDED,
+                "commit": str(frozen[f"{prefix}commit"]),
+                "machine": str(frozen.get(f"{prefix}machine", UNRECORDED)),
                 "hard_sha256": {n: str(frozen[f"{prefix}{n}/hard_sha256"]) for n in NAMES},
                 "soft": {n: frozen[f"{prefix}{n}/soft"] for n in NAMES},
                 "hard": (
