@@ -4,13 +4,18 @@ the check the issue asks for, as a table, and the pixels that dominate each erro
     python -m bench.gradcheck_pot4                    # K = 4, the camera, 256 x 256, float64
     python -m bench.gradcheck_pot4 --K 1 2 4 8 --params all
 
-loss = sum(w * render(scene, "soft", K=K)), w fixed normal weights, float64, sigma 0.5 and
-gamma 0.01 (the defaults). For each parameter the autodiff derivative (one forward-mode
+loss = sum(w * render(scene, "soft", K=K)), w fixed normal weights, float64, sigma and gamma
+the defaults unless given. For each parameter the autodiff derivative (one forward-mode
 program) is compared with central differences at steps h (relative: h max(|x|, 1)), with
 the issue's tolerances (1e-2, 1e-3, 1e-4 at h = 1e-4, 1e-5, 1e-6). The per-pixel error of
 the difference quotient tells a jump (an error that grows as h shrinks) from a steep but
 continuous feature (one that vanishes once h is below its width): the three pixels with
-the largest error are listed (row, column) with their error.
+the largest error are listed (row, column) with their error, a "+" after a pixel that holds
+more than K candidates (where the kept ones fade against the runner-up). The line after
+splits the error between those pixels and the rest: the sum of |per-pixel error| over each
+(the errors may cancel in the total, so the parts can exceed it).
+
+    python -m bench.gradcheck_pot4 --K 16 --gamma 0.1    # the error at a softer depth order
 """
 
 from __future__ import annotations
@@ -26,6 +31,9 @@ import numpy as np
 import diffgz
 from bench._common import machine
 from diffgz.data import TEAPOT, scene_file
+from diffgz.defaults import DEFAULT_GAMMA, DEFAULT_SIGMA
+from diffgz.pipeline import screen_space
+from diffgz.raster import select_soft
 
 STEPS = ((1e-4, 1e-2), (1e-5, 1e-3), (1e-6, 1e-4))
 # name: (the field, the index perturbed; None for a scalar)
@@ -42,13 +50,23 @@ PARAMS = {
 CAMERA = ["camera.position[0]", "camera.lookat[1]", "camera.fov"]
 
 
-def check(scene, K: int, name: str, weights) -> list[str]:
+def crowded(scene, K: int, sigma: float) -> np.ndarray:
+    """(H, W) True where a pixel holds more than K candidates (a runner-up)."""
+    screen, in_front = screen_space(scene)
+    chosen = select_soft(
+        screen, in_front, scene.width, scene.height, sigma=jnp.asarray(sigma, scene.dtype), K=K
+    )
+    return np.asarray(chosen.runner_up) < screen.shape[0]
+
+
+def check(scene, K: int, name: str, weights, sigma: float, gamma: float) -> list[str]:
     get, index = PARAMS[name]
+    more_than_K = crowded(scene, K, sigma)
 
     def image(t):
         x = get(scene)
         x = x + t if index is None else x.at[index].add(t)
-        return diffgz.render(eqx.tree_at(get, scene, x), "soft", K=K)
+        return diffgz.render(eqx.tree_at(get, scene, x), "soft", sigma=sigma, gamma=gamma, K=K)
 
     t0 = time.perf_counter()
     _, tangent = jax.jit(lambda t: jax.jvp(image, (t,), (jnp.ones_like(t),)))(jnp.asarray(0.0))
@@ -66,11 +84,21 @@ def check(scene, K: int, name: str, weights) -> list[str]:
         rel = abs(fd - exact) / max(abs(exact), 1e-300)
         per_pixel = np.abs(np.sum(weights * (quotient - tangent), -1))
         worst = np.argsort(-per_pixel.ravel())[:3]
-        where = ", ".join(f"{divmod(int(i), scene.width)} {per_pixel.flat[i]:.3g}" for i in worst)
+        where = ", ".join(
+            f"{divmod(int(i), scene.width)}{'+' if more_than_K.flat[i] else ''} "
+            f"{per_pixel.flat[i]:.3g}"
+            for i in worst
+        )
         verdict = "ok" if rel <= tol else "FAIL"
         lines.append(
             f"    h={h:g}: central difference {fd:.8g}, relative error {rel:.2e} "
             f"({verdict} at {tol:g}); largest pixel errors: {where}"
+        )
+        crowded_error = float(np.sum(per_pixel[more_than_K]))
+        lines.append(
+            f"      |error| summed over the {int(more_than_K.sum())} pixels with more than K "
+            f"candidates {crowded_error:.3g}, over the others "
+            f"{float(np.sum(per_pixel[~more_than_K])):.3g}"
         )
     return lines
 
@@ -80,6 +108,8 @@ def main():
     parser.add_argument("--K", type=int, nargs="+", default=[4])
     parser.add_argument("--params", default="camera", help="camera, all, or names, comma-separated")
     parser.add_argument("--size", type=int, default=256)
+    parser.add_argument("--sigma", type=float, default=DEFAULT_SIGMA)
+    parser.add_argument("--gamma", type=float, default=DEFAULT_GAMMA)
     args = parser.parse_args()
     path = scene_file(TEAPOT)
     if path is None:
@@ -88,10 +118,12 @@ def main():
     jax.config.update("jax_enable_x64", True)
     scene = diffgz.load_scene(path, dtype=jnp.float64).replace(width=args.size, height=args.size)
     weights = np.random.default_rng(0).normal(size=(args.size, args.size, 3))
-    print(f"pot4.cam.p, {args.size}x{args.size}, soft, float64; {machine()}")
+    blur = f"sigma {args.sigma:g}, gamma {args.gamma:g}"
+    print(f"pot4.cam.p, {args.size}x{args.size}, soft ({blur}), float64; {machine()}")
     for K in args.K:
         for name in names:
-            print("\n".join(check(scene, K, name, weights)), flush=True)
+            lines = check(scene, K, name, weights, args.sigma, args.gamma)
+            print("\n".join(lines), flush=True)
 
 
 if __name__ == "__main__":

@@ -277,3 +277,16 @@ def test_soft_fragments_carry_the_sign_width_in_gammas():
         0.02 * SIGN_WIDTH
     )
     assert diffgz.rasterize(scene).sign_width is None  # hard: the rule as it is
+
+
+def test_gradcheck_bench_marks_the_pixels_with_more_than_K_candidates():
+    """bench.gradcheck_pot4 splits its error between the pixels holding more than K
+    candidates (a runner-up, where the kept ones fade) and the rest: its mask counts
+    what ``Fragments.truncated`` counts, and finds some where candidates crowd."""
+    from bench.gradcheck_pot4 import crowded
+
+    scene = default_scene(24, 24)
+    mask = crowded(scene, 1, 0.5)
+    fragments = diffgz.rasterize(scene, "soft", sigma=0.5, K=1)
+    assert mask.shape == (24, 24) and mask.dtype == bool
+    assert int(mask.sum()) == int(fragments.truncated) > 0

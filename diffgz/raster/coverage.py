@@ -76,7 +76,14 @@ which bounds the rate by about 1 / sigma (depth and coverage keep the clipped on
 Kinks (continuous, one-sided derivatives): d where the nearest edge changes (its gradient at d = 0
 exactly is 0), the clipped barycentrics where a clip starts, min(1, .) in T and alpha, and
 the depth range (z_near, z_far: a min and a max over vertices) where two vertices tie for
-nearest or farthest (JAX splits the gradient between them).
+nearest or farthest (JAX splits the gradient between them). Besides, the runner-up's key
+(a max over the candidates not kept) has a kink wherever two of them swap, and every kept
+candidate's fade inherits it. These kinks crowd where several triangles meet at a pixel:
+there each one's coverage is about 1/2 (coverage follows the distance to the boundary), so
+their sum passes 1 (the min(1, .) kinks) and their keys nearly tie (the runner-up kinks).
+At steps wider than the kinks' spacing, central differences there disagree with the
+derivative although the image is continuous (``python -m bench.gradcheck_pot4`` splits the
+error between the pixels with more than K candidates and the rest).
 """
 
 from __future__ import annotations
