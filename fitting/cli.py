@@ -260,6 +260,7 @@ def _fit(args) -> int:
                 f"hard rmse {c['hard_rmse']:.3e}"
                 + (f" (expected {c['expected_rmse']:.3e})" if c["expected_rmse"] else "")
             )
+    if result.bias is not None:
         print(result.bias["message"])
     ident = result.identifiability
     print(

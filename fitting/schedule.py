@@ -457,6 +457,59 @@ def _judge(result, stages, rounds, previous, noise) -> None:
     result.q_meaningful = np.asarray(result.q_meaningful, bool) & ~dominated
 
 
+def judge_plain(result) -> None:
+    """A fit without a schedule that moves the camera in soft mode (``solvers.solve``), against
+    quantised targets: its standard errors take the residual for noise, but part of it is
+    the soft model's bias against the hard targets. Where that bias at the answer is above
+    the targets' noise, the answer is the soft model's optimum and model bias dominates the
+    standard errors: none is meaningful, and the message says so. Where the rmse is far
+    above what the noise and the bias explain, the fit is not at an optimum
+    (``short_of_optimum``). Float targets (noise unknown) are not judged. Records
+    ``result.bias`` as ``_judge`` does."""
+    problem = result.problem
+    noise = problem.noise_floor
+    if noise is None:
+        return
+    bias = model_bias(problem, result.q)
+    short = short_of_optimum(result.rmse, bias, noise)
+    dominated = bias > noise or short is not None
+    if short:
+        message = "no standard error is meaningful: the fit is not at an optimum"
+    elif dominated:
+        message = (
+            f"model bias dominates the standard errors: the soft model's bias ({bias:.2e} rms "
+            f"at sigma {problem.sigma:g} px) is above the targets' noise ({noise:.2e}); "
+            "--schedule fits down to where it is below"
+        )
+    else:
+        message = (
+            f"the standard errors are not dominated by model bias (the soft model's bias, "
+            f"{bias:.2e} rms at sigma {problem.sigma:g} px, is below the targets' noise, "
+            f"{noise:.2e})"
+        )
+    result.bias = {
+        "model_bias": bias,
+        "noise": noise,
+        "sigma": problem.sigma,
+        "gamma": problem.gamma,
+        "dominated": bool(dominated),
+        "message": message,
+        "corrected": False,
+        "correction_sigma": None,
+        "shift_from_previous_stage": None,
+        "shift_in_stderr": None,
+    }
+    if short and result.converged:
+        result.converged, result.message = False, short
+    elif dominated and result.converged:
+        result.message += (
+            "; that is the soft model's optimum, and model bias dominates its standard "
+            "errors: the values may be off by more than them"
+        )
+    if dominated:
+        result.q_meaningful = np.zeros(np.shape(result.q_meaningful), bool)
+
+
 def short_of_hard_optimum(rmse: float, expected: float | None) -> str | None:
     """Why a bias-corrected fit whose hard rmse is far above what the noise and the
     background leave (``hard_fit``) has not converged (None where it is not, or unknown)."""

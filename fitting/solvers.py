@@ -115,10 +115,11 @@ class FitResult:
             "identifiability": self.identifiability,
             "history": self.history,
             **(
-                {"stages": self.stages, "corrections": self.corrections, "bias": self.bias}
+                {"stages": self.stages, "corrections": self.corrections}
                 if self.stages is not None
                 else {}
             ),
+            **({"bias": self.bias} if self.bias is not None else {}),
         }
 
 
@@ -341,7 +342,11 @@ def solve(
         q_stderr=se,
         q_meaningful=meaningful,
     )
-    _fill_params(result, q, se, meaningful)
+    if uncertainty and problem.mode == "soft" and spec.moves_geometry():
+        from .schedule import judge_plain  # (schedule imports this module)
+
+        judge_plain(result)  # model bias against the targets' noise
+    _fill_params(result, q, se, result.q_meaningful)
     result.analysis_s = time.perf_counter() - t_end
     return result
 

@@ -3,6 +3,7 @@ scaled steps, and the model bias the result reports."""
 
 from __future__ import annotations
 
+import dataclasses
 import time
 
 import jax.numpy as jnp
@@ -95,6 +96,35 @@ def test_the_hard_rmse_expected_at_the_optimum(fov_problem):
     why = short_of_hard_optimum(off, expected_off)
     assert why.startswith("not converged: the hard rmse") and "the background leave" in why
     assert hard_fit(problem, truth, None)[1] is None and short_of_hard_optimum(1.0, None) is None
+
+
+@pytest.mark.slow
+def test_a_plain_soft_camera_fit_says_when_model_bias_dominates(fov_problem):
+    """Without a schedule, a soft fit that moves the camera against a quantised hard target
+    ends at the soft model's optimum: its standard errors take the residual for noise.
+    Where the soft model's bias there is above the target's noise the result says so, and
+    calls no standard error meaningful (issue 11: a pose fit 150 standard errors off the
+    truth was reported as converged, its errors meaningful)."""
+    from fitting.schedule import model_bias
+
+    scene, problem = fov_problem
+    truth = problem.spec.q_of_scene(scene)
+    start = dataclasses.replace(problem, q0=truth + np.array([1.0, 0.03, -0.03, 0.02]))
+    result = solve(start, "lm")
+    bias = result.bias
+    assert bias is not None and bias["noise"] == problem.noise_floor
+    np.testing.assert_allclose(bias["model_bias"], model_bias(problem, result.q), rtol=1e-6)
+    assert bias["model_bias"] > bias["noise"], bias  # sigma 0.5 px at 24 px: well above
+    assert bias["dominated"] and not np.any(result.q_meaningful)
+    assert "model bias dominates the standard errors" in bias["message"]
+    assert "--schedule" in bias["message"]
+    if result.converged:
+        assert "the soft model's optimum, and model bias dominates" in result.message
+    assert not any(v for field in result.meaningful.values() for v in field.values())
+    assert result.to_json()["bias"] == bias
+    # A hard-mode fit of the same target has no soft model, and is not judged so.
+    hard = solve(build_problem(scene, problem.data.targets[0], "kd", cache=False), "lm")
+    assert hard.bias is None and "bias" not in hard.to_json()
 
 
 def test_a_schedule_needs_a_soft_fit_that_moves_the_camera():
