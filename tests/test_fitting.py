@@ -50,6 +50,8 @@ def test_reference_material_fit(reference):
     se = result.stderr["material"]
     assert all(0 < e < 0.005 for e in se["kd"] + se["ks"] + se["ka"]) and 0 < se["spec"] < 0.5
     assert 0.0008 < result.identifiability["residual_sd"] < 0.004
+    # Hard mode has no soft model whose bias would enter the residual: not judged for it.
+    assert result.bias is None and "bias" not in result.to_json()
     # The standard errors cover the truth (the scene file's values) at 3 sigma.
     truth = {"ka": [0.1] * 3, "kd": [0.7] * 3, "ks": [0.3] * 3, "spec": [32.0]}
     for name, values in truth.items():

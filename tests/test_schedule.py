@@ -121,10 +121,7 @@ def test_a_plain_soft_camera_fit_says_when_model_bias_dominates(fov_problem):
     if result.converged:
         assert "the soft model's optimum, and model bias dominates" in result.message
     assert not any(v for field in result.meaningful.values() for v in field.values())
-    assert result.to_json()["bias"] == bias
-    # A hard-mode fit of the same target has no soft model, and is not judged so.
-    hard = solve(build_problem(scene, problem.data.targets[0], "kd", cache=False), "lm")
-    assert hard.bias is None and "bias" not in hard.to_json()
+    assert result.to_json()["bias"] == bias  # (a hard-mode fit has none: test_fitting)
 
 
 def test_a_schedule_needs_a_soft_fit_that_moves_the_camera():
