@@ -392,10 +392,7 @@ def _judge(result, stages, rounds, previous, noise) -> None:
     notes = []
     if noise is not None and bias > noise and not rounds:
         dominated[:] = True
-        notes.append(
-            f"the soft model's bias ({bias:.2e} rms at sigma {stages[-1]['sigma']:g} px) "
-            f"is above the targets' noise ({noise:.2e})"
-        )
+        notes.append(_above_noise_note(bias, stages[-1]["sigma"], noise))
     if in_se is not None and np.any(in_se > BIAS_SIGMAS):
         dominated |= in_se > BIAS_SIGMAS
         names = [c for c, d in zip(result.problem.spec.components, in_se > BIAS_SIGMAS) if d]
@@ -418,6 +415,52 @@ def _judge(result, stages, rounds, previous, noise) -> None:
         short = short_of_hard_optimum(result.rmse, rounds[-1]["expected_rmse"])
     else:
         short = short_of_optimum(result.rmse, bias, noise)
+    _record(result, bias, stages[-1]["sigma"], stages[-1]["gamma"], noise, dominated, notes,
+            short, rounds, shift, in_se)  # fmt: skip
+    result.stages = stages
+    result.corrections = rounds
+
+
+def judge_plain(result) -> None:
+    """``_judge`` for a fit without a schedule that moves the camera in soft mode
+    (``solvers.solve``), against quantised targets: its standard errors take the residual
+    for noise, but part of it is the soft model's bias against the hard targets. Where that
+    bias at the answer is above the targets' noise, the answer is the soft model's optimum
+    and model bias dominates the standard errors: none is meaningful, and the message says
+    so. Where the rmse is far above what the noise and the bias explain, the fit is not at
+    an optimum (``short_of_optimum``). Float targets (noise unknown) are not judged."""
+    problem = result.problem
+    noise = problem.noise_floor
+    if noise is None:
+        return
+    bias = model_bias(problem, result.q)
+    above = bias > noise
+    if above:
+        notes = [_above_noise_note(bias, problem.sigma, noise)]
+        notes.append("--schedule fits down to where it is below")
+    else:
+        below = (
+            f"the soft model's bias, {bias:.2e} rms at sigma {problem.sigma:g} px, is below "
+            f"the targets' noise, {noise:.2e}"
+        )
+        notes = [below]
+    dominated = np.full(np.shape(result.q_stderr), above)
+    short = short_of_optimum(result.rmse, bias, noise)
+    _record(result, bias, problem.sigma, problem.gamma, noise, dominated, notes, short, (),
+            None, None)  # fmt: skip
+
+
+def _above_noise_note(bias, sigma, noise) -> str:
+    return (
+        f"the soft model's bias ({bias:.2e} rms at sigma {sigma:g} px) "
+        f"is above the targets' noise ({noise:.2e})"
+    )
+
+
+def _record(result, bias, sigma, gamma, noise, dominated, notes, short, rounds, shift, in_se):
+    """``_judge``'s verdict into the result: result.bias, the message (a fit not at an
+    optimum is not converged; a converged one says what it converged to) and the standard
+    errors left meaningful (none where it is not at an optimum)."""
     if short:
         dominated[:] = True
         message = "no standard error is meaningful: the fit is not at an optimum"
@@ -434,8 +477,8 @@ def _judge(result, stages, rounds, previous, noise) -> None:
     result.bias = {
         "model_bias": bias,
         "noise": noise,
-        "sigma": stages[-1]["sigma"],
-        "gamma": stages[-1]["gamma"],
+        "sigma": sigma,
+        "gamma": gamma,
         "dominated": bool(dominated.any()),
         "message": message,
         "corrected": bool(rounds),
@@ -443,8 +486,6 @@ def _judge(result, stages, rounds, previous, noise) -> None:
         "shift_from_previous_stage": None if shift is None else [float(x) for x in shift],
         "shift_in_stderr": None if in_se is None else [float(x) for x in in_se],
     }
-    result.stages = stages
-    result.corrections = rounds
     if short and result.converged:
         result.converged, result.message = False, short
     if dominated.any() and result.converged:  # converged, to the soft model's optimum
@@ -455,59 +496,6 @@ def _judge(result, stages, rounds, previous, noise) -> None:
             "standard errors: the values may be off by more than them"
         )
     result.q_meaningful = np.asarray(result.q_meaningful, bool) & ~dominated
-
-
-def judge_plain(result) -> None:
-    """A fit without a schedule that moves the camera in soft mode (``solvers.solve``), against
-    quantised targets: its standard errors take the residual for noise, but part of it is
-    the soft model's bias against the hard targets. Where that bias at the answer is above
-    the targets' noise, the answer is the soft model's optimum and model bias dominates the
-    standard errors: none is meaningful, and the message says so. Where the rmse is far
-    above what the noise and the bias explain, the fit is not at an optimum
-    (``short_of_optimum``). Float targets (noise unknown) are not judged. Records
-    ``result.bias`` as ``_judge`` does."""
-    problem = result.problem
-    noise = problem.noise_floor
-    if noise is None:
-        return
-    bias = model_bias(problem, result.q)
-    short = short_of_optimum(result.rmse, bias, noise)
-    dominated = bias > noise or short is not None
-    if short:
-        message = "no standard error is meaningful: the fit is not at an optimum"
-    elif dominated:
-        message = (
-            f"model bias dominates the standard errors: the soft model's bias ({bias:.2e} rms "
-            f"at sigma {problem.sigma:g} px) is above the targets' noise ({noise:.2e}); "
-            "--schedule fits down to where it is below"
-        )
-    else:
-        message = (
-            f"the standard errors are not dominated by model bias (the soft model's bias, "
-            f"{bias:.2e} rms at sigma {problem.sigma:g} px, is below the targets' noise, "
-            f"{noise:.2e})"
-        )
-    result.bias = {
-        "model_bias": bias,
-        "noise": noise,
-        "sigma": problem.sigma,
-        "gamma": problem.gamma,
-        "dominated": bool(dominated),
-        "message": message,
-        "corrected": False,
-        "correction_sigma": None,
-        "shift_from_previous_stage": None,
-        "shift_in_stderr": None,
-    }
-    if short and result.converged:
-        result.converged, result.message = False, short
-    elif dominated and result.converged:
-        result.message += (
-            "; that is the soft model's optimum, and model bias dominates its standard "
-            "errors: the values may be off by more than them"
-        )
-    if dominated:
-        result.q_meaningful = np.zeros(np.shape(result.q_meaningful), bool)
 
 
 def short_of_hard_optimum(rmse: float, expected: float | None) -> str | None:
