@@ -4,7 +4,8 @@
         [--fit kd,ks,ka,spec,lights,ambient] [--init kd=0.3,ks=0.8,spec=5]
         [--solver lm|gn|dogleg|bfgs|adam] [--mode hard|soft] [--mask auto|all|foreground]
         [--gauge refuse|fix|report] [--encoding auto|hw4|linear] [--starts N] [--out result.json]
-    python -m fitting report [--out DIR] [--quick]
+    python -m fitting report [--out DIR] [--quick] [--sizes 64,128]
+    python -m fitting report --pose [--out DIR] [--sizes 96,128]   # LM, BFGS, Adam on the pose fit
     python -m fitting stability          # the numerical stability suite and the stiff fits
 
 With no scene, ``fit`` runs the built-in demo: the package's torus scene against its own
@@ -123,7 +124,15 @@ def _parser():
     )
     r.add_argument("--out", default="report", help="output folder (CSV, plot, table)")
     r.add_argument("--quick", action="store_true", help="64 px only, fewer steps (for tests)")
-    r.add_argument("--sizes", default=None, help="comma-separated sizes (default 64,128,256)")
+    r.add_argument(
+        "--sizes", default=None, help="comma-separated sizes (default 64,128,256; --pose: 96,128)"
+    )
+    r.add_argument(
+        "--pose",
+        action="store_true",
+        help="the pose problem instead: LM, BFGS and Adam fitting camera, lookat, fov and the "
+        "material through the sigma schedule (fitting/pose_report.py)",
+    )
     commands.add_parser(
         "stability",
         parents=[common_options()],
@@ -346,9 +355,18 @@ def _json_default(value):
 
 
 def _report(args) -> int:
+    sizes = tuple(int(s) for s in args.sizes.split(",")) if args.sizes else None
+    if args.pose:
+        from .errors import FitArgumentError
+        from .pose_report import run_pose
+
+        if args.quick:
+            raise FitArgumentError("--quick is for the material report: give --pose --sizes 96")
+
+        run_pose(args.out, sizes=sizes or (96, 128))
+        return 0
     from .report import run_report
 
-    sizes = tuple(int(s) for s in args.sizes.split(",")) if args.sizes else None
     run_report(args.out, quick=args.quick, sizes=sizes)
     return 0
 

@@ -196,20 +196,13 @@ def plot(history_rows, summary, path):
     compiling, every solver in both modes, each curve from its first iterate; the legend
     beside the panels."""
     import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from matplotlib.figure import Figure  # no pyplot: a notebook's backend stays its own
 
     sizes = sorted({r["size"] for r in summary})
     targets = [t for t in ("none", "8-bit", "course") if any(r["target"] == t for r in summary)]
-    fig, axes = plt.subplots(
-        len(sizes),
-        len(targets),
-        figsize=(4.2 * len(targets) + 2.5, 3.2 * len(sizes)),
-        squeeze=False,
-        sharey=True,
-    )
-    colors = dict(zip(SOLVERS, plt.rcParams["axes.prop_cycle"].by_key()["color"]))
+    fig = Figure(figsize=(4.2 * len(targets) + 2.5, 3.2 * len(sizes)))
+    axes = fig.subplots(len(sizes), len(targets), squeeze=False, sharey=True)
+    colors = dict(zip(SOLVERS, matplotlib.rcParams["axes.prop_cycle"].by_key()["color"]))
     for i, size in enumerate(sizes):
         for j, target in enumerate(targets):
             ax = axes[i, j]
@@ -247,4 +240,3 @@ def plot(history_rows, summary, path):
     fig.legend(handles.values(), handles.keys(), loc="center right", fontsize=8, frameon=False)
     fig.tight_layout(rect=(0, 0, 1 - 2.3 / fig.get_figwidth(), 1))
     fig.savefig(path, dpi=90)
-    plt.close(fig)
