@@ -101,6 +101,12 @@ def _parser():
         "(0: none; default fitting.schedule.CORRECT_ROUNDS)",
     )
     p.add_argument(
+        "--no-polish",
+        action="store_true",
+        help="with --schedule: no pattern search on the hard rmse after the bias-correction "
+        "rounds (fitting.schedule.polish_hard)",
+    )
+    p.add_argument(
         "--K",
         type=int,
         default=DEFAULT_K,
@@ -237,6 +243,7 @@ def _fit(args) -> int:
             max_steps=args.max_steps,
             progress=not args.quiet,
             correct=CORRECT_ROUNDS if args.correct is None else args.correct,
+            polish=not args.no_polish,
         )
         runs = [result]
     elif args.starts == 1:
@@ -268,6 +275,12 @@ def _fit(args) -> int:
                 f"  bias correction {c['round']}: {c['iterations']} iterations, "
                 f"hard rmse {c['hard_rmse']:.3e}"
                 + (f" (expected {c['expected_rmse']:.3e})" if c["expected_rmse"] else "")
+            )
+        if result.polish is not None:
+            p = result.polish
+            print(
+                f"  polish: hard rmse {p['from_rmse']:.3e} -> {p['hard_rmse']:.3e} in "
+                f"{p['evaluations']} hard renders ({p['moves']} moves, {p['time_s']:.1f} s)"
             )
     if result.bias is not None:
         print(result.bias["message"])

@@ -5,8 +5,8 @@ course's data are absent) against its own hard render as an HW4 8-bit display, f
 camera position, the lookat, the fov, Kd, Ks and spec in soft mode (K = POSE_K) from a camera
 moved by CAMERA_OFFSET (0.41 scene units), a lookat moved by LOOKAT_OFFSET (0.2) and a fov
 FOV_OFFSET degrees wide of the truth, the material at the scene's values. Each solver runs
-``schedule.solve_schedule`` (the automatic sigma schedule, then bias correction), with the
-steps of POSE_STEPS.
+``schedule.solve_schedule`` (the automatic sigma schedule, then bias correction, then the
+polish on the hard rmse), with the steps of POSE_STEPS.
 
 The errors, from every iterate's values: the camera position's distance from the truth and
 the lookat's (scene units), the fov's (degrees) and the material's (the largest relative
@@ -92,7 +92,7 @@ def run_pose(
     print(
         f"fitting report, pose: {POSE_FIT}, camera {np.linalg.norm(CAMERA_OFFSET):.2f} off, "
         f"lookat {np.linalg.norm(LOOKAT_OFFSET):.2f} off, fov {FOV_OFFSET:g} degrees off; "
-        f"soft, K {POSE_K}, sigma schedule and bias correction; float32; {machine}"
+        f"soft, K {POSE_K}, sigma schedule, bias correction and polish; float32; {machine}"
     )
     grid = [(size, solver) for size in sizes for solver in solvers]
     progress = Progress(len(grid), "fits")
@@ -117,6 +117,9 @@ def run_pose(
             for e in result.history
         ]
         final = pose_errors(result.params, scene)
+        truth = problem.spec.q_of_scene(scene)
+        meaningful = np.asarray(result.q_meaningful, bool)
+        off = np.abs(np.asarray(result.q, float) - truth) / np.asarray(result.q_stderr, float)
         row = {
             "size": size,
             "solver": solver,
@@ -126,6 +129,9 @@ def run_pose(
             "converged": result.converged,
             **{f"final_{k}": final[k] for k in ERRORS},
             "final_rmse": result.rmse,
+            "meaningful": int(meaningful.sum()),  # standard errors called meaningful
+            "covered": bool(np.all(off[meaningful] <= 3)),  # and each covers the truth at 3 se
+            "polish_moves": result.polish["moves"] if result.polish else 0,
             **{f"time_to_{t:g}": time_to_camera(history, t) for t in CAMERA_THRESHOLDS},
             "message": result.message,
         }
@@ -175,23 +181,32 @@ def _markdown(summary, scene_name, machine) -> str:
         (
             f"camera {np.linalg.norm(CAMERA_OFFSET):.2f} off, a lookat "
             f"{np.linalg.norm(LOOKAT_OFFSET):.2f} off and a fov {FOV_OFFSET:g} degrees off. "
-            f"float32, {machine}. Seconds after compiling; camera and lookat errors in scene units, fov in "
-            "degrees, material the largest relative error over Kd, Ks and spec."
+            f"float32, {machine}. Seconds after compiling; camera and lookat errors in scene "
+            "units, fov in degrees, material the largest relative error over Kd, Ks and spec; "
+            "error bars: the standard errors called meaningful, and whether each covers the "
+            "truth at 3 of them."
         ),
         "",
         (
             "| size | solver | t to camera 0.1 s | t to camera 0.01 s | camera | lookat | fov | "
-            "material | hard rmse | iterations | wall s | compile s | verdict |"
+            "material | hard rmse | iterations | wall s | compile s | verdict | error bars |"
         ),
-        "|---:|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|",
+        "|---:|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|---|",
     ]
     for r in summary:
         verdict = "converged" if r["converged"] else "not converged"
+        bars = (
+            "none meaningful"
+            if not r["meaningful"]
+            else f"{r['meaningful']} meaningful, "
+            + ("each within 3 of the truth" if r["covered"] else "not all within 3 of the truth")
+        )
         lines.append(
             f"| {r['size']} | {r['solver']} | {_fmt_t(r['time_to_0.1'])} | "
             f"{_fmt_t(r['time_to_0.01'])} | {r['final_camera']:.2e} | {r['final_lookat']:.1e} | "
             f"{r['final_fov']:.1e} | {r['final_material']:.1e} | {r['final_rmse']:.2e} | "
-            f"{r['iterations']} | {r['wall_s']:.1f} | {r['compile_s']:.1f} | {verdict} |"
+            f"{r['iterations']} | {r['wall_s']:.1f} | {r['compile_s']:.1f} | {verdict} | "
+            f"{bars} |"
         )
     lines.append("")
     return "\n".join(lines)

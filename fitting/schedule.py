@@ -23,8 +23,19 @@ The soft model then gives only the derivatives, and the answer is the hard model
 result's rmse is the hard one, judged against what the noise and the background's own
 bin residual leave (``hard_fit``).
 
-The result reports every stage and round, and compares the last two: where a component
-moved between them by more than 3 of its standard errors, the standard error is marked not
+After the rounds, ``polish_hard`` searches the hard rmse itself, from the rounds' answer:
+a pattern search along the soft Jacobian's singular directions, each scaled to change the
+soft residual by a step h, with h halved after a sweep that found no lower hard rmse, down to
+a quarter of a standard error. The hard image has no derivative in the camera, but its rmse
+over many edge pixels is a staircase of steps far finer than the soft model's bias: on the
+teapot at 96 px (BFGS) the rounds ended 0.0128 from the true camera at 1.55 times the hard
+rmse that noise and background leave; 805 hard renders took it to 0.0009 and 1.000 times.
+A polished result is converged where the search reached its finest step, and its standard
+errors are meaningful where the soft Jacobian at half the last sigma gives them within
+BLUR_SE_FACTOR (the error bars do not hang on the blur).
+
+The result reports every stage and round and, unpolished, compares the last two: where a
+component moved between them by more than 3 of its standard errors, the standard error is marked not
 meaningful (model bias dominates it, not the targets' noise). The same is said where an
 uncorrected last stage's bias is above the noise, and no standard error is meaningful where
 the rmse is far above what noise and bias explain (not an optimum: ``short_of_optimum``,
@@ -67,6 +78,7 @@ isotropic damping (J^T J + lambda I) would otherwise crawl along the slow ones.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 import time
 
@@ -75,7 +87,7 @@ import numpy as np
 from diffgz.images import background_color
 
 from .errors import FitArgumentError
-from .solvers import FitResult, _degenerate_corner, _fill_params, solve
+from .solvers import FitResult, _degenerate_corner, _entry, _fill_params, _namer, solve
 from .uncertainty import analyse, jacobian
 
 SCHEDULE_START = 0.5  # pixels: the first stage's blur
@@ -91,6 +103,14 @@ CORRECT_ROUNDS = 6  # the most bias-correction rounds after the last stage (``co
 CORRECT_STEPS = 25  # the most steps of a round
 CORRECT_BLUR = 2.0  # the rounds' sigma over the last stage's (their Jacobian's blur)
 CORRECT_GAIN = 0.02  # a round that lowers the hard rmse by less than this is a fixed point
+# The polish after the rounds (``polish_hard``): a pattern search on the hard rmse whose
+# steps change the soft residual's norm by POLISH_START at first, halving to POLISH_FLOOR.
+POLISH_START = 0.2
+POLISH_FLOOR = 0.25  # times the hard rmse: about a quarter of a standard error along each
+POLISH_EVALS = 5000  # the most hard renders of a polish
+# After the polish, a standard error is meaningful where the one from the soft Jacobian at
+# half the sigma is within this factor of it (the error bar does not depend on the blur).
+BLUR_SE_FACTOR = 1.5
 # A bias-corrected fit whose hard rmse is above this many times what the noise and the
 # background leave (``hard_fit``) is not at the optimum. That figure is sharp: at the
 # course's teapot the truth's hard rmse is 1.000 times it; a fit 0.003 off, 1.48 times.
@@ -194,6 +214,78 @@ def hard_fit(problem, q, noise: float | None, renders=None) -> tuple[float, floa
     return math.sqrt(total / count), (None if noise is None else math.sqrt(expected / count))
 
 
+def hard_rmse(problem, q) -> float:
+    """rms over the pixels that count of hard(q) - target, float64: one hard render a view."""
+    total = count = 0.0
+    for view, (target, mask) in enumerate(zip(problem.data.targets, problem.data.masks)):
+        hard = np.asarray(problem.render(q, view, mode="hard"), np.float64)
+        m = np.asarray(mask, np.float64)
+        total += float(np.sum(m * (hard - np.asarray(target, np.float64)) ** 2))
+        count += float(np.sum(m)) * hard.shape[-1]
+    return math.sqrt(total / max(count, 1.0))
+
+
+def polish_hard(problem, q, start=POLISH_START, floor=POLISH_FLOOR, evals=POLISH_EVALS) -> dict:
+    """A pattern search on the hard rmse from q: the end of a pose fit.
+
+    The hard image is piecewise constant in the camera, so it has no derivative to follow,
+    but its rmse over many edge pixels is a fine staircase whose steps are far smaller than
+    the soft model's bias. The search steps along the soft Jacobian's singular directions,
+    scaled by their singular values in the fit's unconstrained coordinates (u, so that no
+    step leaves a range): a step of size h along v_k / s_k changes the soft residual by
+    about h in norm, whatever its units, and the valleys the soft model sees (the camera's
+    distance against the fov) are searched along, not across. A sweep tries each direction
+    both ways and takes each step that lowers the hard rmse; after a sweep with none it
+    halves h, from ``start`` down to ``floor`` times the hard rmse (a standard error moves
+    the residual by about the rmse: the search ends within a fraction of one). Returns
+    {"q", "hard_rmse", "from_rmse", "evaluations", "moves", "path" (time, q, rmse after
+    each move), "stopped" ("floor" or "evaluations"), "time_s"}."""
+    import jax.numpy as jnp
+
+    spec = problem.spec
+    dtype = problem.data.targets[0].dtype
+    J, _ = jacobian(problem, q)
+    u = spec.u_of_q(q)
+    dq_du = np.asarray(spec.dq_du(jnp.asarray(u, dtype)), np.float64)
+    _, S, Vt = np.linalg.svd(J * dq_du, full_matrices=False)
+    keep = S > 1e-6 * S[0]
+    directions = Vt[keep] / S[keep, None]
+
+    def q_of(u):
+        return np.asarray(spec.q_of_u(jnp.asarray(u, dtype)), np.float64)
+
+    t0 = time.perf_counter()
+    q = np.asarray(q, np.float64)
+    best = first = hard_rmse(problem, q)
+    path, n, h = [], 1, start
+    while h >= floor * best and n < evals:
+        moved = False
+        for d in directions:
+            for sign in (1.0, -1.0):
+                if n >= evals:
+                    break
+                trial = q_of(u + sign * h * d)
+                value, n = hard_rmse(problem, trial), n + 1
+                if value < best:
+                    u, q, best, moved = u + sign * h * d, trial, value, True
+                    path.append((time.perf_counter() - t0, q, value))
+                    break
+            if n >= evals:
+                break
+        if not moved:
+            h /= 2
+    return {
+        "q": q,
+        "hard_rmse": best,
+        "from_rmse": first,
+        "evaluations": n,
+        "moves": len(path),
+        "path": path,
+        "stopped": "floor" if h < floor * best else "evaluations",
+        "time_s": time.perf_counter() - t0,
+    }
+
+
 def jacobian_scale(problem, q) -> np.ndarray:
     """|d r / d u_j| at q (1 where a column is 0): ``solve``'s scale for this problem."""
     import jax.numpy as jnp
@@ -215,13 +307,16 @@ def solve_schedule(
     stage_steps: int = STAGE_STEPS,
     truth=None,
     correct: int = CORRECT_ROUNDS,
+    polish: bool = True,
 ) -> FitResult:
     """``solve`` over a decreasing schedule of sigmas (default ``sigmas()``), each stage from
     the last one's q, then up to ``correct`` rounds of bias correction at CORRECT_BLUR times
     the last sigma (``corrected``; none where the last stage's model bias is below the
     noise); returns the result with ``result.stages`` (one dict per stage),
     ``result.corrections`` (one per round) and ``result.bias`` (the model bias against the
-    noise, and the shift from the stage or round before the last, in standard errors)."""
+    noise, and the shift from the stage or round before the last, in standard errors).
+    After the rounds, ``polish`` runs ``polish_hard`` from their answer (``result.polish``;
+    its moves are the history's last entries, stage "polish")."""
     schedule = sigmas() if schedule is None else list(schedule)
     if not schedule:
         raise FitArgumentError("an empty sigma schedule")
@@ -231,6 +326,7 @@ def solve_schedule(
     ratio = problem.gamma / problem.sigma
     noise = problem.noise_floor
     stages, rounds, q, previous = [], [], np.asarray(problem.q0, float), None
+    polished = None
     clock = {"compile_s": 0.0, "wall_s": 0.0}
     history = []
 
@@ -324,24 +420,59 @@ def solve_schedule(
                 previous, q, hard_rmse, at_q = q, np.asarray(r.q, float), rmse_k, at_r
             if gain < CORRECT_GAIN:
                 break
-        staged = corrected(staged, q, at_q)  # its residual at q: the hard one
+        if polish:
+            say(f"polish: a pattern search on the hard rmse, from {hard_rmse:.3e}")
+            polished = polish_hard(staged, q)
+            n_res, named = staged.n_residuals, _namer(staged)
+            offset, first = history[-1]["time_s"], len(history)
+            entry = functools.partial(_entry, n_res=n_res, truth=truth, named=named)
+            history.extend(
+                dict(entry(first + i, offset + t, 0.5 * v**2 * n_res, q=qi), stage="polish")
+                for i, (t, qi, v) in enumerate(polished["path"])
+            )
+            clock["wall_s"] += polished["time_s"]
+            if polished["hard_rmse"] < hard_rmse:
+                previous, q, hard_rmse = q, polished["q"], polished["hard_rmse"]
+                at_q = _renders(staged, q)
+            polished["expected_rmse"] = hard_fit(staged, q, noise, at_q)[1]
+            polished["q"] = [float(x) for x in q]
+            polished["path"] = len(polished["path"])  # the moves are in the history
+            say(
+                f"  polish: hard rmse {hard_rmse:.3e} after {polished['evaluations']} hard "
+                f"renders ({polished['moves']} moves)"
+            )
+        plain, staged = staged, corrected(staged, q, at_q)  # its residual at q: the hard one
         n_res = staged.n_residuals
         result = dataclasses.replace(result, q=q, loss=0.5 * hard_rmse**2 * n_res, rmse=hard_rmse)
-        result.converged = bool(rounds[-1]["gain"] < CORRECT_GAIN)
-        result.message = (
-            (
-                "converged: bias correction reached a fixed point (the last round "
-                f"lowered the hard rmse by {max(rounds[-1]['gain'], 0):.1%}, under "
-                f"{CORRECT_GAIN:.0%})"
+        if polished is not None:
+            result.converged = polished["stopped"] == "floor"
+            result.message = (
+                "converged: the polish found no lower hard rmse at steps down to "
+                f"{POLISH_FLOOR:g} of a standard error (it lowered the hard rmse from "
+                f"{polished['from_rmse']:.3e} to {hard_rmse:.3e} in {polished['evaluations']} "
+                "hard renders)"
+                if result.converged
+                else f"not converged: the polish stopped at its {POLISH_EVALS} hard renders"
             )
-            if result.converged
-            else (
-                f"not converged: {len(rounds)} bias-correction rounds were still lowering the hard "
-                f"rmse (the last by {rounds[-1]['gain']:.1%}); try more (--correct)"
+        else:
+            result.converged = bool(rounds[-1]["gain"] < CORRECT_GAIN)
+            result.message = (
+                (
+                    "converged: bias correction reached a fixed point (the last round "
+                    f"lowered the hard rmse by {max(rounds[-1]['gain'], 0):.1%}, under "
+                    f"{CORRECT_GAIN:.0%})"
+                )
+                if result.converged
+                else (
+                    f"not converged: {len(rounds)} bias-correction rounds were still lowering "
+                    f"the hard rmse (the last by {rounds[-1]['gain']:.1%}); try more (--correct)"
+                )
             )
-        )
     t_end = time.perf_counter()
     ident, se, meaningful = analyse(staged, q)  # the last stage's standard errors only
+    if polished is not None:  # and at half its sigma, to see whether the blur moves them
+        half = corrected(plain.with_blur(plain.sigma / 2, plain.gamma / 2, q), q)
+        polished["stderr_half_sigma"] = [float(x) for x in analyse(half, q)[1]]
     result = dataclasses.replace(
         result,
         problem=staged,
@@ -356,6 +487,7 @@ def solve_schedule(
     corner = _degenerate_corner(staged.spec, q, ident)
     if corner:
         result.converged, result.message = False, corner
+    result.polish = polished
     _judge(result, stages, rounds, previous, noise)  # marks what model bias dominates
     _fill_params(result, q, se, result.q_meaningful)
     result.analysis_s = time.perf_counter() - t_end + sum(s["analysis_s"] for s in stages + rounds)
@@ -390,14 +522,31 @@ def _judge(result, stages, rounds, previous, noise) -> None:
     in_se = shift / np.where(np.isfinite(se) & (se > 0), se, np.inf) if shift is not None else None
     dominated = np.zeros(se.shape, bool)
     notes = []
+    if result.polish is not None:  # the hard optimum: no soft stage's answer to compare
+        shift = in_se = None
+        half = np.asarray(result.polish["stderr_half_sigma"], float)
+        ratio = np.maximum(se / half, half / se)
+        dominated = ~(np.isfinite(ratio) & (ratio <= BLUR_SE_FACTOR)) & np.isfinite(se)
+        names = [c for c, d in zip(result.problem.spec.components, dominated) if d]
+        sigma = rounds[-1]["sigma"] if rounds else stages[-1]["sigma"]
+        notes.append(
+            f"the standard errors at sigma {sigma:g} and {sigma / 2:g} px differ in "
+            f"{', '.join(names)} by more than {BLUR_SE_FACTOR:g} times"
+            if names
+            else f"polished on the hard rmse; the standard errors at sigma {sigma:g} and "
+            f"{sigma / 2:g} px agree within {BLUR_SE_FACTOR:g} times"
+        )
     if noise is not None and bias > noise and not rounds:
         dominated[:] = True
         notes.append(_above_noise_note(bias, stages[-1]["sigma"], noise))
     if in_se is not None and np.any(in_se > BIAS_SIGMAS):
         dominated |= in_se > BIAS_SIGMAS
         names = [c for c, d in zip(result.problem.spec.components, in_se > BIAS_SIGMAS) if d]
+        polished = result.polish is not None and result.polish["moves"] > 0
         before = (
-            "the bias-correction round before"
+            "the last bias-correction round (before the polish)"
+            if polished
+            else "the bias-correction round before"
             if len(rounds) > 1
             else "the last stage"
             if rounds
@@ -412,7 +561,8 @@ def _judge(result, stages, rounds, previous, noise) -> None:
         )
     # Not at an optimum: no standard error of it means anything.
     if rounds:
-        short = short_of_hard_optimum(result.rmse, rounds[-1]["expected_rmse"])
+        last = result.polish or rounds[-1]
+        short = short_of_hard_optimum(result.rmse, last["expected_rmse"], result.polish is not None)
     else:
         short = short_of_optimum(result.rmse, bias, noise)
     _record(result, bias, stages[-1]["sigma"], stages[-1]["gamma"], noise, dominated, notes,
@@ -498,16 +648,17 @@ def _record(result, bias, sigma, gamma, noise, dominated, notes, short, rounds, 
     result.q_meaningful = np.asarray(result.q_meaningful, bool) & ~dominated
 
 
-def short_of_hard_optimum(rmse: float, expected: float | None) -> str | None:
+def short_of_hard_optimum(rmse: float, expected: float | None, polished=False) -> str | None:
     """Why a bias-corrected fit whose hard rmse is far above what the noise and the
     background leave (``hard_fit``) has not converged (None where it is not, or unknown)."""
     if expected is None or rmse <= SHORT_HARD_FACTOR * expected:
         return None
     return (
         f"not converged: the hard rmse {rmse:.3e} is {rmse / expected:.1f} times what the "
-        f"targets' noise and the background leave ({expected:.2e}): the rounds stopped "
-        "short of the hard model's optimum (a local minimum, rounds that no longer lower "
-        "it, or a scene that cannot match the target); "
+        f"targets' noise and the background leave ({expected:.2e}): the rounds "
+        f"{'and the polish ' if polished else ''}stopped short of the hard model's optimum "
+        "(a local minimum, rounds that no longer lower it, or a scene that cannot match the "
+        "target); "
         "try a start nearer the answer"
     )
 

@@ -81,6 +81,7 @@ class FitResult:
     stages: list | None = None  # a sigma schedule's stages (``schedule.solve_schedule``)
     bias: dict | None = None  # and its model bias against the targets' noise
     corrections: list | None = None  # its bias-correction rounds (``schedule.corrected``)
+    polish: dict | None = None  # and the pattern search on the hard rmse after them
 
     def table(self) -> str:
         """The fitted components: value, standard error, whether it is meaningful."""
@@ -115,7 +116,7 @@ class FitResult:
             "identifiability": self.identifiability,
             "history": self.history,
             **(
-                {"stages": self.stages, "corrections": self.corrections}
+                {"stages": self.stages, "corrections": self.corrections, "polish": self.polish}
                 if self.stages is not None
                 else {}
             ),

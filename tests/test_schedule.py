@@ -19,7 +19,9 @@ from fitting.schedule import (
     SCHEDULE_START,
     corrected,
     hard_fit,
+    hard_rmse,
     parse_schedule,
+    polish_hard,
     short_of_hard_optimum,
     short_of_optimum,
     sigmas,
@@ -99,6 +101,31 @@ def test_the_hard_rmse_expected_at_the_optimum(fov_problem):
 
 
 @pytest.mark.slow
+@pytest.mark.slow
+def test_the_polish_lowers_the_hard_rmse_move_by_move(fov_problem):
+    """polish_hard from a fov 0.5 degrees off: each move lowers the hard rmse (hard_rmse is
+    hard_fit's), it ends at the truth's at its finest step, and it stops at a cap of renders
+    where it is given one. It is the end of a fit, a local search: from 1.5 degrees off (a
+    hard rmse 20 times the truth's) its steps are too small to get there."""
+    scene, problem = fov_problem
+    truth = problem.spec.q_of_scene(scene)
+    q = truth + np.array([0.5, 0.0, 0.0, 0.0])
+    start = hard_rmse(problem, q)
+    assert start == pytest.approx(hard_fit(problem, q, problem.noise_floor)[0], rel=1e-12)
+    p = polish_hard(problem, q)
+    assert p["from_rmse"] == start and p["stopped"] == "floor" and p["moves"] == len(p["path"])
+    values = [v for _, _, v in p["path"]]
+    assert all(b < a for a, b in zip([start, *values], values)) and values[-1] == p["hard_rmse"]
+    np.testing.assert_allclose(p["path"][-1][1], p["q"])
+    np.testing.assert_allclose(hard_rmse(problem, p["q"]), p["hard_rmse"], rtol=1e-12)
+    assert p["hard_rmse"] < 1.2 * hard_fit(problem, truth, problem.noise_floor)[1] < start / 3
+    assert abs(p["q"][0] - truth[0]) < 0.01  # the fov, from 0.5 degrees off
+    far = polish_hard(problem, truth + np.array([1.5, 0.0, 0.0, 0.0]))
+    assert far["hard_rmse"] > 10 * p["hard_rmse"]  # local: not from 1.5 degrees off
+    capped = polish_hard(problem, q, evals=5)
+    assert capped["stopped"] == "evaluations" and capped["evaluations"] == 5
+
+
 def test_a_plain_soft_camera_fit_says_when_model_bias_dominates(fov_problem):
     """Without a schedule, a soft fit that moves the camera against a quantised hard target
     ends at the soft model's optimum: its standard errors take the residual for noise.
@@ -173,7 +200,7 @@ def test_a_schedule_fits_the_field_of_view_and_reports_its_bias():
     assert all(b < a for a, b in zip(biases, biases[1:])), biases
     bias = result.bias
     assert bias["model_bias"] == biases[-1] and bias["noise"] == problem.noise_floor
-    assert len(bias["shift_in_stderr"]) == len(result.q)
+    assert bias["shift_in_stderr"] is None  # polished: no soft stage's answer to compare
     # From 3 degrees off to within 1 (0.42 measured: at K = 4 half of this torus' pixels hold
     # more candidates than K, and the loss ripples); the hard rmse stays far above what the
     # noise and the background leave, and the result says so.
@@ -185,9 +212,16 @@ def test_a_schedule_fits_the_field_of_view_and_reports_its_bias():
         and all(c["sigma"] == CORRECT_BLUR * stages[-1]["sigma"] for c in rounds)
     )
     first, _ = hard_fit(problem, np.asarray(stages[-1]["q"]), problem.noise_floor)
-    assert result.rmse == min(c["hard_rmse"] for c in rounds) <= first  # the best iterate kept
+    polish = result.polish  # the pattern search on the hard rmse, from the rounds' best
+    assert polish["from_rmse"] == min(c["hard_rmse"] for c in rounds) <= first
+    assert result.rmse == polish["hard_rmse"] <= polish["from_rmse"]
     np.testing.assert_allclose(result.rmse, hard_fit(problem, result.q, problem.noise_floor)[0])
-    if result.rmse > SHORT_HARD * rounds[-1]["expected_rmse"]:
+    moves = [e for e in result.history if e["stage"] == "polish"]
+    assert len(moves) == polish["moves"] and polish["evaluations"] > polish["moves"]
+    assert [e["rmse"] for e in moves] == sorted(e["rmse"] for e in moves)[::-1]  # each lower
+    if moves:
+        np.testing.assert_allclose(moves[-1]["q"], result.q, rtol=1e-6)
+    if result.rmse > SHORT_HARD * polish["expected_rmse"]:
         assert not result.converged and "the background leave" in result.message
         assert not np.any(result.q_meaningful) and "not at an optimum" in bias["message"]
     # Honest error bars: each component is within 3 standard errors of the truth, or the
@@ -205,6 +239,6 @@ def test_a_schedule_fits_the_field_of_view_and_reports_its_bias():
     # One history over the stages, numbered on, in time order.
     its = [e["iter"] for e in result.history]
     assert its == list(range(len(its)))
-    assert len(its) == 1 + sum(s["iterations"] for s in stages + rounds)
+    assert len(its) == 1 + sum(s["iterations"] for s in stages + rounds) + polish["moves"]
     times = [e["time_s"] for e in result.history]
     assert all(b >= a for a, b in zip(times, times[1:]))
