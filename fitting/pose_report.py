@@ -19,7 +19,6 @@ float32, on the machine it runs on.
 
 from __future__ import annotations
 
-import csv
 from pathlib import Path
 
 import numpy as np
@@ -29,6 +28,7 @@ from diffgz.host import describe
 from diffgz.progress import Progress
 
 from .problem import build_problem, synthetic_target
+from .report import _fmt_t, _write_csv, time_to
 from .schedule import CORRECT_ROUNDS, STAGE_STEPS, solve_schedule
 
 POSE_FIT = "camera,lookat,fov,kd,ks,spec"
@@ -72,11 +72,6 @@ def pose_errors(params: dict, scene) -> dict:
         "fov": abs(float(pc["fov"]) - float(c.fov)),
         "material": material,
     }
-
-
-def time_to_camera(history, threshold) -> float | None:
-    """Seconds after compiling until the camera error first reached threshold."""
-    return next((e["time_s"] for e in history if e["camera"] <= threshold), None)
 
 
 def run_pose(
@@ -132,7 +127,7 @@ def run_pose(
             "meaningful": int(meaningful.sum()),  # standard errors called meaningful
             "covered": bool(np.all(off[meaningful] <= 3)),  # and each covers the truth at 3 se
             "polish_moves": result.polish["moves"] if result.polish else 0,
-            **{f"time_to_{t:g}": time_to_camera(history, t) for t in CAMERA_THRESHOLDS},
+            **{f"time_to_{t:g}": time_to(history, t, "camera") for t in CAMERA_THRESHOLDS},
             "message": result.message,
         }
         summary.append(row)
@@ -151,26 +146,15 @@ def run_pose(
     return {"rows": rows, "summary": summary}
 
 
-def _fmt_t(t):
-    return "not reached" if t is None else f"{t:.1f}"
-
-
 def _line(row) -> str:
     return (
         f"{row['size']:>4} {row['solver']:<5} camera {row['final_camera']:.2e} "
         f"lookat {row['final_lookat']:.1e} fov {row['final_fov']:.1e} "
         f"material {row['final_material']:.1e} rmse {row['final_rmse']:.2e} "
-        f"it {row['iterations']:>4} t(0.1) {_fmt_t(row['time_to_0.1'])} "
-        f"t(0.01) {_fmt_t(row['time_to_0.01'])} wall {row['wall_s']:.1f} s "
+        f"it {row['iterations']:>4} t(0.1) {_fmt_t(row['time_to_0.1'], 1)} "
+        f"t(0.01) {_fmt_t(row['time_to_0.01'], 1)} wall {row['wall_s']:.1f} s "
         f"compile {row['compile_s']:.1f} s {'converged' if row['converged'] else 'not converged'}"
     )
-
-
-def _write_csv(path, rows):
-    with open(path, "w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=list(rows[0].keys()))
-        w.writeheader()
-        w.writerows(rows)
 
 
 def _markdown(summary, scene_name, machine) -> str:
@@ -202,8 +186,8 @@ def _markdown(summary, scene_name, machine) -> str:
             + ("each within 3 of the truth" if r["covered"] else "not all within 3 of the truth")
         )
         lines.append(
-            f"| {r['size']} | {r['solver']} | {_fmt_t(r['time_to_0.1'])} | "
-            f"{_fmt_t(r['time_to_0.01'])} | {r['final_camera']:.2e} | {r['final_lookat']:.1e} | "
+            f"| {r['size']} | {r['solver']} | {_fmt_t(r['time_to_0.1'], 1)} | "
+            f"{_fmt_t(r['time_to_0.01'], 1)} | {r['final_camera']:.2e} | {r['final_lookat']:.1e} | "
             f"{r['final_fov']:.1e} | {r['final_material']:.1e} | {r['final_rmse']:.2e} | "
             f"{r['iterations']} | {r['wall_s']:.1f} | {r['compile_s']:.1f} | {verdict} | "
             f"{bars} |"

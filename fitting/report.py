@@ -32,10 +32,11 @@ THRESHOLDS = (1e-2, 1e-4)
 COURSE_TARGET = ("hw4", f"{data.TEAPOT}.ppm")  # the course's own render of the teapot (256 x 256)
 
 
-def time_to(history, threshold) -> float | None:
-    """Seconds after compilation until the relative parameter error first reached threshold."""
+def time_to(history, threshold, key="param_error") -> float | None:
+    """Seconds after compilation until the error ``key`` (by default the relative parameter
+    error) first reached threshold."""
     for e in history:
-        if e["param_error"] <= threshold:
+        if e[key] <= threshold:
             return e["time_s"]
     return None
 
@@ -150,8 +151,8 @@ def adam_ratios(summary) -> list[dict]:
     return out
 
 
-def _fmt_t(t):
-    return "not reached" if t is None else f"{t:.3f}"
+def _fmt_t(t, digits=3):
+    return "not reached" if t is None else f"{t:.{digits}f}"
 
 
 def _line(row) -> str:

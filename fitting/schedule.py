@@ -428,7 +428,7 @@ def solve_schedule(
             entry = functools.partial(_entry, n_res=n_res, truth=truth, named=named)
             history.extend(
                 dict(entry(first + i, offset + t, 0.5 * v**2 * n_res, q=qi), stage="polish")
-                for i, (t, qi, v) in enumerate(polished["path"])
+                for i, (t, qi, v) in enumerate(polished.pop("path"))  # the moves: history
             )
             clock["wall_s"] += polished["time_s"]
             if polished["hard_rmse"] < hard_rmse:
@@ -436,7 +436,6 @@ def solve_schedule(
                 at_q = _renders(staged, q)
             polished["expected_rmse"] = hard_fit(staged, q, noise, at_q)[1]
             polished["q"] = [float(x) for x in q]
-            polished["path"] = len(polished["path"])  # the moves are in the history
             say(
                 f"  polish: hard rmse {hard_rmse:.3e} after {polished['evaluations']} hard "
                 f"renders ({polished['moves']} moves)"

@@ -16,8 +16,8 @@ from fitting.pose_report import (
     pose_errors,
     pose_init,
     run_pose,
-    time_to_camera,
 )
+from fitting.report import time_to
 
 
 def _params(position, lookat, fov, kd, ks, spec):
@@ -44,7 +44,7 @@ def test_the_pose_start_and_its_errors():
     assert e["fov"] == pytest.approx(FOV_OFFSET, rel=1e-6)
     assert e["material"] == pytest.approx(0.02, rel=1e-5)  # the largest: kd's green
     history = [{"time_s": t, "camera": c} for t, c in [(0, 0.4), (1, 0.2), (2, 0.05), (3, 0.08)]]
-    assert time_to_camera(history, 0.1) == 2 and time_to_camera(history, 0.01) is None
+    assert time_to(history, 0.1, "camera") == 2 and time_to(history, 0.01, "camera") is None
 
 
 @pytest.mark.slow
@@ -69,7 +69,7 @@ def test_the_pose_fit_recovers_the_camera_and_the_material(tmp_path):
     times = [r["time_s"] for r in h]
     assert times == sorted(times) and len(h) == row["iterations"] + 1 + row["polish_moves"]
     for t in (0.1, 0.01):
-        assert row[f"time_to_{t:g}"] == time_to_camera(h, t)
+        assert row[f"time_to_{t:g}"] == time_to(h, t, "camera")
     stages = [r["stage"] for r in h]  # the sigma stages 0, 1, ..., the rounds, the polish
     sigma = [s for s in stages if isinstance(s, int)]
     assert sigma == sorted(sigma) and stages[: len(sigma)] == sigma
