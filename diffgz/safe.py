@@ -10,6 +10,16 @@ def _tiny(dtype):
     return jnp.finfo(dtype).tiny
 
 
+def above_small(x):
+    """x (>= 0), raised to ``tiny ** (1/4)`` where it is below (3e-10 in float32, 1e-77 in
+    float64): a denominator. For x down to tiny, 1 / x is finite, but the derivative of
+    a / x, -a / x^2, is not; from this floor on both are (with room for the factors they
+    meet), so that a quotient whose denominator falls towards 0 (a coverage, a key, a fade's
+    width) never has an infinite or NaN derivative. Continuous; the quotient differs from
+    the exact one only where the denominator is below the floor."""
+    return jnp.maximum(x, jnp.finfo(x.dtype).tiny ** 0.25)
+
+
 def _inverse_length(sq):
     """1 / sqrt(sq), and 0 (with zero gradient) where sq = 0."""
     positive = sq > 0

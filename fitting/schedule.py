@@ -486,6 +486,8 @@ def solve_schedule(
     corner = _degenerate_corner(staged.spec, q, ident)
     if corner:
         result.converged, result.message = False, corner
+    elif "non_finite" in ident:
+        result.converged, result.message = False, f"not converged: {ident['why']}"
     result.polish = polished
     _judge(result, stages, rounds, previous, noise)  # marks what model bias dominates
     _fill_params(result, q, se, result.q_meaningful)

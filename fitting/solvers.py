@@ -314,6 +314,8 @@ def solve(
     corner = _degenerate_corner(spec, q, ident)
     if corner:
         converged, message = False, corner
+    elif "non_finite" in ident:  # the steps used the same derivatives
+        converged, message = False, f"not converged: {ident['why']}"
     elif converged:  # a stop where no step helps is not yet an answer
         wrong = _above_noise(problem, history[-1]["rmse"])
         if at_edge(spec, q).any():  # only then is the gradient needed (one more compile)

@@ -50,6 +50,9 @@ def analyse(problem, q, at_q=None) -> tuple[dict, np.ndarray, np.ndarray]:
     J, r = jacobian(problem, q) if at_q is None else at_q
     m = problem.n_residuals
     n = J.shape[1]
+    bad = ~np.all(np.isfinite(J), axis=1) | ~np.isfinite(r)
+    if bad.any():  # no standard errors from these (an SVD of them fails): say why
+        return _non_finite(spec, m, int(bad.sum())), np.full(n, np.nan), np.zeros(n, bool)
     scale = np.linalg.norm(J, axis=0)
     dead = scale == 0
     scaled = J / np.where(dead, 1, scale)
@@ -101,6 +104,29 @@ def analyse(problem, q, at_q=None) -> tuple[dict, np.ndarray, np.ndarray]:
         "scaling": "columns of J scaled to unit length",
     }
     return report, stderr, meaningful
+
+
+def _non_finite(spec, m: int, count: int) -> dict:
+    """``analyse``'s report where the Jacobian or the residual has NaN or Inf entries (a
+    renderer bug: it promises finite derivatives for finite scenes)."""
+    return {
+        "n_params": len(spec.components),
+        "n_residuals": m,
+        "rank": 0,
+        "identifiable": False,
+        "condition": float("inf"),
+        "singular_values": [],
+        "null_directions": [],
+        "residual_sd": None,
+        "gauge": list(spec.notes),
+        "held": list(spec.held),
+        "at_edge": [],
+        "insensitive": [],
+        "non_finite": count,
+        "why": f"the Jacobian or the residual has NaN or Inf entries in {count} of {m} "
+        "residuals: no standard errors (please report this scene)",
+        "scaling": "columns of J scaled to unit length",
+    }
 
 
 def at_edge(spec, q) -> np.ndarray:

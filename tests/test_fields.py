@@ -117,3 +117,22 @@ def test_the_lookat_plane_is_the_images_right_and_up(scene):
         assert np.all(np.isfinite(np.asarray(right))) and np.all(np.isfinite(np.asarray(up)))
     grad = jax.grad(lambda w: jnp.sum(plane_frame(with_up(w), jnp)[1]))
     assert np.all(np.isfinite(np.asarray(grad(jnp.asarray(along, jnp.float32)))))
+
+
+def test_error_bars_from_a_non_finite_jacobian_are_refused_with_the_reason():
+    """``uncertainty.analyse`` on a Jacobian with a NaN row (a renderer bug) gives no standard
+    errors and says why, instead of failing in the SVD and losing the fit."""
+    from fitting.uncertainty import analyse
+
+    spec = make_spec(["kd", "spec"], default_scene(), mode="hard")
+    n, m = len(spec.components), 40
+    J = np.random.default_rng(0).normal(size=(m, n))
+    r = np.zeros(m)
+    problem = types.SimpleNamespace(spec=spec, n_residuals=m)
+    report, se, meaningful = analyse(problem, spec.q_of_scene(default_scene()), (J, r))
+    assert report["rank"] == n and np.all(np.isfinite(se[meaningful]))  # the finite case
+    J[7, 1] = np.nan
+    report, se, meaningful = analyse(problem, spec.q_of_scene(default_scene()), (J, r))
+    assert report["non_finite"] == 1 and not report["identifiable"]
+    assert "NaN or Inf entries in 1 of 40 residuals" in report["why"]
+    assert np.all(np.isnan(se)) and not meaningful.any() and se.shape == (n,)

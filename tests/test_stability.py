@@ -212,6 +212,41 @@ def test_zero_to_the_zero_is_one():
     assert np.isfinite(float(v)) and np.isfinite(float(gs)) and float(gs) < 0
 
 
+def test_faint_coverage_has_finite_derivatives():
+    """A candidate of coverage 3.5e-19 (found in a teapot pose fit at 128 px: one pixel's
+    Jacobian was NaN in every column, and the SVD of the error bars failed): the fade's
+    width, the sum of coverage and the weights' normaliser fall below where -a / x^2
+    overflows in float32. Forward and reverse derivatives of ``fade`` and ``aggregate`` must
+    be finite, and the values stay as they were."""
+    from diffgz.raster import coverage
+
+    f32 = jnp.float32
+    covered = jnp.asarray([0.88, 3.5e-19, 0.0], f32)[:, None]
+    z_prime = jnp.asarray([0.65, 0.64, 0.3], f32)[:, None]
+    gamma = f32(0.01)
+
+    def weights(scale):
+        D = covered * scale
+        key = coverage.key_of_coverage(D, z_prime)
+        faded = coverage.fade(key, jnp.zeros_like(key[0]), D, gamma)
+        w, background = coverage.aggregate(D, z_prime, gamma, faded)
+        return jnp.concatenate([w.ravel(), background.ravel()])
+
+    # A faint one beside a covering one; only faint ones.
+    for D0 in ([0.88, 1e-20, 0.0], [0.88, 3.5e-19, 0.0], [3e-19, 2e-19, 0.0]):
+        covered = jnp.asarray(D0, f32)[:, None]
+        one = f32(1)
+        value = weights(one)
+        assert np.all(np.isfinite(np.asarray(value)))
+        forward = jax.jit(lambda s: jax.jvp(weights, (s,), (one,))[1])(one)
+        reverse = jax.jit(jax.jacrev(weights))(one)
+        assert np.all(np.isfinite(np.asarray(forward))), (D0, forward)
+        assert np.all(np.isfinite(np.asarray(reverse))), (D0, reverse)
+    # The weights of a pixel with a covering candidate are unchanged by the faint one.
+    covered = jnp.asarray([0.88, 3.5e-19, 0.0], f32)[:, None]
+    np.testing.assert_allclose(np.asarray(weights(f32(1)))[[0, 3]], [0.88, 0.12], rtol=1e-6)
+
+
 def test_materialized_and_materialized_gradient_change_no_value_or_derivative():
     """safe.materialized / materialized_gradient only decide what XLA keeps in memory: values,
     reverse- and forward-mode derivatives are those of the plain function; NaN stays NaN."""

@@ -94,7 +94,7 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array
 
-from ..safe import safe_sqrt
+from ..safe import above_small, safe_sqrt
 
 CUTOFF = 1.0  # coverage reaches sigma * CUTOFF pixels outside a triangle, and no further
 TRANSMITTANCE_FLOOR = 1e-6  # keeps weights defined when 3 or more layers coincide exactly
@@ -265,11 +265,15 @@ def fade(key, runner_up_key, covered, gamma):
     The runner-up's key is 0 where there is none: every key is then above it by itself, so
     that a pixel with K candidates or fewer is not faded, and a runner-up whose coverage
     falls to 0 (leaving the candidates) makes no jump. Where a key is 0 the candidate's
-    coverage is 0 and the fade does not matter (1)."""
+    coverage is 0 and the fade does not matter (1). A width below ``safe.above_small``'s floor
+    (a key under 3e-9 in float32) counts as the floor: the margin's derivative would
+    otherwise overflow to Inf and NaN (found on a teapot pose fit, at a candidate of coverage
+    3.5e-19). Such a faint candidate then fades even with no runner-up, continuously; its
+    coverage is below 2e-9."""
     relative = FADE * key
     width = relative * (1 - covered) + jnp.minimum(relative, DEPTH_FADE * gamma) * covered
     positive = width > 0  # where key > 0 (and gamma > 0)
-    margin = (key - runner_up_key) / jnp.where(positive, width, 1)
+    margin = (key - runner_up_key) / above_small(width)
     t = jnp.where(positive, jnp.clip(margin, 0, 1), jnp.where(key > 0, key > runner_up_key, 1))
     return t * t * (3 - 2 * t)
 
@@ -313,7 +317,10 @@ def aggregate(covered, z_prime, gamma, faded=None):
     on the leading axis, so that each is a contiguous array. faded: ``fade`` (K, ...),
     which scales each candidate's coverage.
 
-    See the module docstring for the formulas; invalid slots weigh exactly 0.
+    See the module docstring for the formulas; invalid slots weigh exactly 0. The two
+    divisions (by the sum of coverage and by the sum of omega) take denominators below
+    ``safe.above_small``'s floor as the floor, so that a pixel covered only faintly has
+    finite derivatives.
     """
     K = covered.shape[0]
     D = covered
@@ -334,12 +341,12 @@ def aggregate(covered, z_prime, gamma, faded=None):
     # compact fragments (``raster.compact``) leave it out.
     sum_D = _sum_over_candidates(D)
     visible = _sum_over_candidates(D * transmittance)
-    mean_T = visible / jnp.where(sum_D > 0, sum_D, 1)
+    mean_T = visible / above_small(sum_D)
     floor = TRANSMITTANCE_FLOOR * jnp.maximum(0, 1 - mean_T / FLOOR_BELOW)
     omega = D * (transmittance + floor)
     total = _sum_over_candidates(omega)
     alpha = jnp.minimum(sum_D, 1)
-    scale = alpha / jnp.where(total > 0, total, 1)
+    scale = alpha / above_small(total)
     return omega * scale, 1 - alpha
 
 
