@@ -280,7 +280,8 @@ def _fit(args) -> int:
             p = result.polish
             print(
                 f"  polish: hard rmse {p['from_rmse']:.3e} -> {p['hard_rmse']:.3e} in "
-                f"{p['evaluations']} hard renders ({p['moves']} moves, {p['time_s']:.1f} s)"
+                f"{p['evaluations']} hard renders ({p['moves']} moves, {p['restarts']} restarts, "
+                f"{p['time_s']:.1f} s)"
             )
     if result.bias is not None:
         print(result.bias["message"])

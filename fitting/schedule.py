@@ -65,7 +65,7 @@ off, a lookat 0.2 off and a fov 2 degrees off; ``issues`` 11):
   1.79e-3), and a fifth raised it to 2.70e-3; the camera ended 0.0031 off, the fov 0.0072
   degrees, Kd within 2e-5, Ks within 2e-4 and spec 31.996 (``--schedule auto``, end to end).
   At 1.46 times the hard rmse that noise and background leave, that is not yet the optimum
-  (SHORT_HARD_FACTOR): not converged. A continuation that stopped at 1.48 times it had the
+  (``hard_tolerance``): not converged. A continuation that stopped at 1.48 times it had the
   fov 9 of its standard errors off. Correction from the 1/8 px stage instead
   (0.042 off) stalled near 0.017: it is the last step, not a replacement for fine stages.
 
@@ -108,13 +108,27 @@ CORRECT_GAIN = 0.02  # a round that lowers the hard rmse by less than this is a 
 POLISH_START = 0.2
 POLISH_FLOOR = 0.25  # times the hard rmse: about a quarter of a standard error along each
 POLISH_EVALS = 5000  # the most hard renders of a polish
+# The most times the polish recomputes its directions at where it stopped and starts again
+# from POLISH_START: on the teapot at 256 px, the first search stopped 0.0055 off the
+# camera at 1.09 times the optimum's hard rmse; two restarts took it to 0.0013 and 1.000.
+POLISH_RESTARTS = 8
 # After the polish, a standard error is meaningful where the one from the soft Jacobian at
 # half the sigma is within this factor of it (the error bar does not depend on the blur).
 BLUR_SE_FACTOR = 1.5
-# A bias-corrected fit whose hard rmse is above this many times what the noise and the
-# background leave (``hard_fit``) is not at the optimum. That figure is sharp: at the
-# course's teapot the truth's hard rmse is 1.000 times it; a fit 0.003 off, 1.48 times.
-SHORT_HARD_FACTOR = 1.2
+# A bias-corrected fit whose hard rmse is above 1 + max(SHORT_HARD_SLACK, 2 / sqrt(m)) times
+# what the noise and the background leave (``hard_fit``; m residuals that count) is not at
+# the optimum. That figure is sharp: the truth's hard rmse is 1.0000 to 1.0022 times it (the
+# torus at 24 and 48 px, the teapot at 96, 128 and 256 px), where the rounding's own
+# scatter is about 0.45 / sqrt(m) relative; 2 / sqrt(m) is 4.5 of those. A teapot fit
+# 0.0055 off at 256 px was 1.093 times it, with standard errors 40 times smaller than its
+# error (1.2 had called it converged); one 0.003 off, 1.48 times.
+SHORT_HARD_SLACK = 0.01
+
+
+def hard_tolerance(m: int) -> float:
+    """The factor over the expected hard rmse up to which a fit of m residuals is at the
+    hard model's optimum (``SHORT_HARD_SLACK``)."""
+    return 1 + max(SHORT_HARD_SLACK, 2 / math.sqrt(max(m, 1)))
 
 
 def sigmas(start: float = SCHEDULE_START, floor: float = SCHEDULE_FLOOR) -> list[float]:
@@ -225,7 +239,14 @@ def hard_rmse(problem, q) -> float:
     return math.sqrt(total / max(count, 1.0))
 
 
-def polish_hard(problem, q, start=POLISH_START, floor=POLISH_FLOOR, evals=POLISH_EVALS) -> dict:
+def polish_hard(
+    problem,
+    q,
+    start=POLISH_START,
+    floor=POLISH_FLOOR,
+    evals=POLISH_EVALS,
+    restarts=POLISH_RESTARTS,
+) -> dict:
     """A pattern search on the hard rmse from q: the end of a pose fit.
 
     The hard image is piecewise constant in the camera, so it has no derivative to follow,
@@ -237,9 +258,39 @@ def polish_hard(problem, q, start=POLISH_START, floor=POLISH_FLOOR, evals=POLISH
     distance against the fov) are searched along, not across. A sweep tries each direction
     both ways and takes each step that lowers the hard rmse; after a sweep with none it
     halves h, from ``start`` down to ``floor`` times the hard rmse (a standard error moves
-    the residual by about the rmse: the search ends within a fraction of one). Returns
-    {"q", "hard_rmse", "from_rmse", "evaluations", "moves", "path" (time, q, rmse after
-    each move), "stopped" ("floor" or "evaluations"), "time_s"}."""
+    the residual by about the rmse: the search ends within a fraction of one). Where a
+    search moved, the directions are recomputed where it stopped and it starts again from
+    ``start``, up to ``restarts`` times: a valley that bends away from the first directions
+    is followed. Returns {"q", "hard_rmse", "from_rmse", "evaluations" (hard renders),
+    "moves", "path" (time, q, rmse after each move), "restarts" (searches after the first),
+    "stopped" ("floor": a search with no move, or the last restart at its finest step;
+    "evaluations": the cap), "time_s"}."""
+    t0 = time.perf_counter()
+    q = np.asarray(q, np.float64)
+    best = first = hard_rmse(problem, q)
+    path, n = [], 1
+    for restart in range(restarts + 1):
+        moves = len(path)
+        q, best, n, h = _pattern_search(problem, q, best, n, start, floor, evals, path, t0)
+        if n >= evals or len(path) == moves:
+            break
+    return {
+        "q": q,
+        "hard_rmse": best,
+        "from_rmse": first,
+        "evaluations": n,
+        "moves": len(path),
+        "path": path,
+        "restarts": restart,
+        "stopped": "floor" if h < floor * best else "evaluations",
+        "time_s": time.perf_counter() - t0,
+    }
+
+
+def _pattern_search(problem, q, best, n, h, floor, evals, path, t0):
+    """One search of ``polish_hard`` from q (hard rmse best, n renders so far), along the
+    soft Jacobian's singular directions at q; appends its moves to path. Returns (q, its
+    hard rmse, the renders so far, the last step size)."""
     import jax.numpy as jnp
 
     spec = problem.spec
@@ -254,10 +305,6 @@ def polish_hard(problem, q, start=POLISH_START, floor=POLISH_FLOOR, evals=POLISH
     def q_of(u):
         return np.asarray(spec.q_of_u(jnp.asarray(u, dtype)), np.float64)
 
-    t0 = time.perf_counter()
-    q = np.asarray(q, np.float64)
-    best = first = hard_rmse(problem, q)
-    path, n, h = [], 1, start
     while h >= floor * best and n < evals:
         moved = False
         for d in directions:
@@ -274,16 +321,7 @@ def polish_hard(problem, q, start=POLISH_START, floor=POLISH_FLOOR, evals=POLISH
                 break
         if not moved:
             h /= 2
-    return {
-        "q": q,
-        "hard_rmse": best,
-        "from_rmse": first,
-        "evaluations": n,
-        "moves": len(path),
-        "path": path,
-        "stopped": "floor" if h < floor * best else "evaluations",
-        "time_s": time.perf_counter() - t0,
-    }
+    return q, best, n, h
 
 
 def jacobian_scale(problem, q) -> np.ndarray:
@@ -438,7 +476,7 @@ def solve_schedule(
             polished["q"] = [float(x) for x in q]
             say(
                 f"  polish: hard rmse {hard_rmse:.3e} after {polished['evaluations']} hard "
-                f"renders ({polished['moves']} moves)"
+                f"renders ({polished['moves']} moves, {polished['restarts']} restarts)"
             )
         plain, staged = staged, corrected(staged, q, at_q)  # its residual at q: the hard one
         n_res = staged.n_residuals
@@ -563,7 +601,12 @@ def _judge(result, stages, rounds, previous, noise) -> None:
     # Not at an optimum: no standard error of it means anything.
     if rounds:
         last = result.polish or rounds[-1]
-        short = short_of_hard_optimum(result.rmse, last["expected_rmse"], result.polish is not None)
+        short = short_of_hard_optimum(
+            result.rmse,
+            last["expected_rmse"],
+            result.problem.n_residuals,
+            result.polish is not None,
+        )
     else:
         short = short_of_optimum(result.rmse, bias, noise)
     _record(result, bias, stages[-1]["sigma"], stages[-1]["gamma"], noise, dominated, notes,
@@ -649,13 +692,16 @@ def _record(result, bias, sigma, gamma, noise, dominated, notes, short, rounds, 
     result.q_meaningful = np.asarray(result.q_meaningful, bool) & ~dominated
 
 
-def short_of_hard_optimum(rmse: float, expected: float | None, polished=False) -> str | None:
-    """Why a bias-corrected fit whose hard rmse is far above what the noise and the
-    background leave (``hard_fit``) has not converged (None where it is not, or unknown)."""
-    if expected is None or rmse <= SHORT_HARD_FACTOR * expected:
+def short_of_hard_optimum(
+    rmse: float, expected: float | None, m: int, polished=False
+) -> str | None:
+    """Why a bias-corrected fit of m residuals whose hard rmse is above what the noise and
+    the background leave (``hard_fit``), by more than ``hard_tolerance(m)``, has not
+    converged (None where it is not, or unknown)."""
+    if expected is None or rmse <= hard_tolerance(m) * expected:
         return None
     return (
-        f"not converged: the hard rmse {rmse:.3e} is {rmse / expected:.1f} times what the "
+        f"not converged: the hard rmse {rmse:.3e} is {rmse / expected:.3g} times what the "
         f"targets' noise and the background leave ({expected:.2e}): the rounds "
         f"{'and the polish ' if polished else ''}stopped short of the hard model's optimum "
         "(a local minimum, rounds that no longer lower it, or a scene that cannot match the "

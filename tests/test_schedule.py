@@ -13,13 +13,14 @@ import pytest
 from diffgz.presets import default_scene
 from fitting import FitError, build_problem, solve, synthetic_target
 from fitting.schedule import CORRECT_BLUR
-from fitting.schedule import SHORT_HARD_FACTOR as SHORT_HARD
 from fitting.schedule import (
+    POLISH_RESTARTS,
     SCHEDULE_FLOOR,
     SCHEDULE_START,
     corrected,
     hard_fit,
     hard_rmse,
+    hard_tolerance,
     parse_schedule,
     polish_hard,
     short_of_hard_optimum,
@@ -92,12 +93,17 @@ def test_the_hard_rmse_expected_at_the_optimum(fov_problem):
     rmse, expected = hard_fit(problem, truth, noise)
     assert noise < expected < 3**0.5 * noise  # half a bin is sqrt(3) noise
     assert 0.7 * expected < rmse < 1.3 * expected, (rmse, expected)
-    assert short_of_hard_optimum(rmse, expected) is None
+    m = problem.n_residuals
+    assert short_of_hard_optimum(rmse, expected, m) is None
+    # The tolerance: 1 + max(1%, 2 / sqrt(m)), here 4.8% (24 px); the truth is within 0.3%.
+    assert hard_tolerance(m) == pytest.approx(1 + 2 / m**0.5) and rmse < 1.003 * expected
+    assert hard_tolerance(10**6) == 1.01
+    assert short_of_hard_optimum(1.05 * expected, expected, m) is not None
     off, expected_off = hard_fit(problem, truth + np.array([1.5, 0, 0, 0]), noise)
     assert off > 5 * expected_off and expected_off < 3**0.5 * noise
-    why = short_of_hard_optimum(off, expected_off)
+    why = short_of_hard_optimum(off, expected_off, m)
     assert why.startswith("not converged: the hard rmse") and "the background leave" in why
-    assert hard_fit(problem, truth, None)[1] is None and short_of_hard_optimum(1.0, None) is None
+    assert hard_fit(problem, truth, None)[1] is None and short_of_hard_optimum(1.0, None, m) is None
 
 
 @pytest.mark.slow
@@ -118,7 +124,9 @@ def test_the_polish_lowers_the_hard_rmse_move_by_move(fov_problem):
     assert all(b < a for a, b in zip([start, *values], values)) and values[-1] == p["hard_rmse"]
     np.testing.assert_allclose(p["path"][-1][1], p["q"])
     np.testing.assert_allclose(hard_rmse(problem, p["q"]), p["hard_rmse"], rtol=1e-12)
-    assert p["hard_rmse"] < 1.2 * hard_fit(problem, truth, problem.noise_floor)[1] < start / 3
+    expected = hard_fit(problem, truth, problem.noise_floor)[1]
+    assert p["hard_rmse"] < hard_tolerance(problem.n_residuals) * expected < start / 3
+    assert 0 <= p["restarts"] <= POLISH_RESTARTS  # each restart after one that moved
     assert abs(p["q"][0] - truth[0]) < 0.01  # the fov, from 0.5 degrees off
     far = polish_hard(problem, truth + np.array([1.5, 0.0, 0.0, 0.0]))
     assert far["hard_rmse"] > 10 * p["hard_rmse"]  # local: not from 1.5 degrees off
@@ -221,7 +229,7 @@ def test_a_schedule_fits_the_field_of_view_and_reports_its_bias():
     assert [e["rmse"] for e in moves] == sorted(e["rmse"] for e in moves)[::-1]  # each lower
     if moves:
         np.testing.assert_allclose(moves[-1]["q"], result.q, rtol=1e-6)
-    if result.rmse > SHORT_HARD * polish["expected_rmse"]:
+    if result.rmse > hard_tolerance(problem.n_residuals) * polish["expected_rmse"]:
         assert not result.converged and "the background leave" in result.message
         assert not np.any(result.q_meaningful) and "not at an optimum" in bias["message"]
     # Honest error bars: each component is within 3 standard errors of the truth, or the
