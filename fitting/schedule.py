@@ -115,6 +115,13 @@ POLISH_RESTARTS = 8
 # After the polish, a standard error is meaningful where the one from the soft Jacobian at
 # half the sigma is within this factor of it (the error bar does not depend on the blur).
 BLUR_SE_FACTOR = 1.5
+# ... and where polishes from POLISH_CHECKS starts, each component KICK_SE of its standard
+# errors away (random signs), end within BIAS_SIGMAS of them from the answer: the hard
+# rmse is a staircase, and on the teapot at 256 px the polish's answer was 7 to 11
+# standard errors off the truth in the camera and fov (its soft-Jacobian standard errors,
+# 8e-5 to 1.2e-4 on the camera, agreed within 1.16 times at half the sigma).
+POLISH_CHECKS = 2
+KICK_SE = 4.0
 # A bias-corrected fit whose hard rmse is above 1 + max(SHORT_HARD_SLACK, 2 / sqrt(m)) times
 # what the noise and the background leave (``hard_fit``; m residuals that count) is not at
 # the optimum. That figure is sharp: the truth's hard rmse is 1.0000 to 1.0022 times it (the
@@ -324,6 +331,35 @@ def _pattern_search(problem, q, best, n, h, floor, evals, path, t0):
     return q, best, n, h
 
 
+def polish_spread(problem, q, se, checks=POLISH_CHECKS, kick=KICK_SE, seed=0) -> dict:
+    """Where polishes from nearby starts end: ``checks`` runs of ``polish_hard``, each from q
+    moved by ``kick`` standard errors se in every component (random signs; none where se is
+    not finite). Returns {"deviation": per component, the largest |end - q| over the runs;
+    "hard_rmse": each run's; "evaluations", "time_s": over all}. A standard error is
+    only a measure of the answer's uncertainty where the ends stay within a few of it: on a
+    staircase of a loss, the search's own resolution may be coarser than the noise's."""
+    t0 = time.perf_counter()
+    spec = problem.spec
+    q = np.asarray(q, np.float64)
+    step = np.where(np.isfinite(se), se, 0.0) * kick
+    rng = np.random.default_rng(seed)
+    ends, values, n = [], [], 0
+    for _ in range(checks):
+        start = q + step * rng.choice([-1.0, 1.0], size=q.shape)
+        start = np.where(np.isfinite(spec.u_of_q(start)), start, q)  # inside the ranges
+        r = polish_hard(problem, start)
+        ends.append(np.asarray(r["q"], np.float64))
+        values.append(float(r["hard_rmse"]))
+        n += r["evaluations"]
+    deviation = np.max(np.abs(np.asarray(ends) - q), axis=0) if ends else np.zeros_like(q)
+    return {
+        "deviation": [float(x) for x in deviation],
+        "hard_rmse": values,
+        "evaluations": n,
+        "time_s": time.perf_counter() - t0,
+    }
+
+
 def jacobian_scale(problem, q) -> np.ndarray:
     """|d r / d u_j| at q (1 where a column is 0): ``solve``'s scale for this problem."""
     import jax.numpy as jnp
@@ -510,6 +546,8 @@ def solve_schedule(
     if polished is not None:  # and at half its sigma, to see whether the blur moves them
         half = corrected(plain.with_blur(plain.sigma / 2, plain.gamma / 2, q), q)
         polished["stderr_half_sigma"] = [float(x) for x in analyse(half, q)[1]]
+        say(f"checking the error bars: {POLISH_CHECKS} polishes from {KICK_SE:g} of them away")
+        polished["spread"] = polish_spread(plain, q, se)
     result = dataclasses.replace(
         result,
         problem=staged,
@@ -566,7 +604,8 @@ def _judge(result, stages, rounds, previous, noise) -> None:
         half = np.asarray(result.polish["stderr_half_sigma"], float)
         ratio = np.maximum(se / half, half / se)
         dominated = ~(np.isfinite(ratio) & (ratio <= BLUR_SE_FACTOR)) & np.isfinite(se)
-        names = [c for c, d in zip(result.problem.spec.components, dominated) if d]
+        components = result.problem.spec.components
+        names = [c for c, d in zip(components, dominated) if d]
         sigma = rounds[-1]["sigma"] if rounds else stages[-1]["sigma"]
         notes.append(
             f"the standard errors at sigma {sigma:g} and {sigma / 2:g} px differ in "
@@ -575,6 +614,23 @@ def _judge(result, stages, rounds, previous, noise) -> None:
             else f"polished on the hard rmse; the standard errors at sigma {sigma:g} and "
             f"{sigma / 2:g} px agree within {BLUR_SE_FACTOR:g} times"
         )
+        spread = result.polish.get("spread")
+        if spread is not None:
+            apart = np.asarray(spread["deviation"]) / np.where(
+                np.isfinite(se) & (se > 0), se, np.inf
+            )
+            wide = apart > BIAS_SIGMAS
+            dominated |= wide
+            worst = int(np.argmax(apart)) if apart.size else 0
+            which = ", ".join(c for c, w in zip(components, wide) if w)
+            notes.append(
+                f"polishes from {KICK_SE:g} standard errors away end up to {apart[worst]:.1f} of "
+                f"them from the answer (in {components[worst]}): the hard rmse's staircase, "
+                f"not the noise, sets the uncertainty of {which}"
+                if wide.any()
+                else f"polishes from {KICK_SE:g} standard errors away end within "
+                f"{BIAS_SIGMAS:g} of them"
+            )
     if noise is not None and bias > noise and not rounds:
         dominated[:] = True
         notes.append(_above_noise_note(bias, stages[-1]["sigma"], noise))

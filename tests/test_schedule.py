@@ -14,6 +14,7 @@ from diffgz.presets import default_scene
 from fitting import FitError, build_problem, solve, synthetic_target
 from fitting.schedule import CORRECT_BLUR
 from fitting.schedule import (
+    POLISH_CHECKS,
     POLISH_RESTARTS,
     SCHEDULE_FLOOR,
     SCHEDULE_START,
@@ -23,6 +24,7 @@ from fitting.schedule import (
     hard_tolerance,
     parse_schedule,
     polish_hard,
+    polish_spread,
     short_of_hard_optimum,
     short_of_optimum,
     sigmas,
@@ -132,6 +134,15 @@ def test_the_polish_lowers_the_hard_rmse_move_by_move(fov_problem):
     assert far["hard_rmse"] > 10 * p["hard_rmse"]  # local: not from 1.5 degrees off
     capped = polish_hard(problem, q, evals=5)
     assert capped["stopped"] == "evaluations" and capped["evaluations"] == 5
+    # Polishes from 4 (made-up) standard errors away: where they end, per component.
+    se = np.array([0.01, 1e-3, 1e-3, 1e-3])
+    spread = polish_spread(problem, p["q"], se)
+    assert len(spread["deviation"]) == 4 and len(spread["hard_rmse"]) == POLISH_CHECKS
+    assert spread["evaluations"] >= POLISH_CHECKS and spread["time_s"] > 0
+    assert spread["deviation"][0] <= 4 * se[0] + 1e-9  # each returns towards the optimum
+    assert all(v <= 2 * p["hard_rmse"] for v in spread["hard_rmse"])
+    same = polish_spread(problem, p["q"], np.full(4, np.nan))  # no kick: each ends where it began
+    assert same["deviation"] == [0.0] * 4
 
 
 def test_a_plain_soft_camera_fit_says_when_model_bias_dominates(fov_problem):
