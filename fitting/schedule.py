@@ -30,9 +30,14 @@ a quarter of a standard error. The hard image has no derivative in the camera, b
 over many edge pixels is a staircase of steps far finer than the soft model's bias: on the
 teapot at 96 px (BFGS) the rounds ended 0.0128 from the true camera at 1.55 times the hard
 rmse that noise and background leave; 805 hard renders took it to 0.0009 and 1.000 times.
-A polished result is converged where the search reached its finest step, and its standard
-errors are meaningful where the soft Jacobian at half the last sigma gives them within
-BLUR_SE_FACTOR (the error bars do not hang on the blur).
+Where a search moved, it restarts with directions recomputed where it stopped (a valley
+that bends: at 256 px, 0.0055 off to 0.0013 off the camera). A polished result is converged
+where the search reached its finest step and its hard rmse is within ``hard_tolerance`` of
+what noise and background leave; its standard errors are meaningful where the soft Jacobian
+at half the last sigma gives them within BLUR_SE_FACTOR (the error bars do not hang on the
+blur) and where polishes from KICK_SE of them away end within BIAS_SIGMAS of the answer
+(``polish_spread``: on a staircase the search's resolution can be coarser than the noise;
+at 256 px it is for the pose, and those standard errors are then marked not meaningful).
 
 The result reports every stage and round and, unpolished, compares the last two: where a
 component moved between them by more than 3 of its standard errors, the standard error is marked not
