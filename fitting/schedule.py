@@ -719,6 +719,8 @@ def _record(result, bias, sigma, gamma, noise, dominated, notes, short, rounds, 
     if short:
         dominated[:] = True
         message = "no standard error is meaningful: the fit is not at an optimum"
+    elif dominated.any() and result.polish is not None:  # the hard model's own optimum
+        message = "some standard errors are not meaningful: " + "; ".join(notes)
     elif dominated.any():
         message = "model bias dominates the standard errors: " + "; ".join(notes)
     else:
@@ -745,7 +747,11 @@ def _record(result, bias, sigma, gamma, noise, dominated, notes, short, rounds, 
         result.converged, result.message = False, short
     if dominated.any() and result.converged:  # converged, to the soft model's optimum
         result.message += (
-            "; model bias dominates some standard errors: those values may be off by more than them"
+            "; some standard errors are not meaningful (result.bias says why): those values "
+            "may be off by more than them"
+            if result.polish is not None
+            else "; model bias dominates some standard errors: those values may be off by more "
+            "than them"
             if rounds
             else "; that is the soft model's optimum, and model bias dominates its "
             "standard errors: the values may be off by more than them"

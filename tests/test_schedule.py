@@ -252,7 +252,7 @@ def test_a_schedule_fits_the_field_of_view_and_reports_its_bias():
     if not np.all(covered):
         assert bias["dominated"], bias
     if bias["dominated"] and result.converged:  # a converged message says what it converged to
-        assert "model bias dominates some standard errors" in result.message, result.message
+        assert "some standard errors are not meaningful" in result.message, result.message
     if bias["model_bias"] > bias["noise"] and not rounds:
         assert bias["dominated"] and not np.any(meaningful)
     # One history over the stages, numbered on, in time order.
