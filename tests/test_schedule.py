@@ -261,3 +261,40 @@ def test_a_schedule_fits_the_field_of_view_and_reports_its_bias():
     assert len(its) == 1 + sum(s["iterations"] for s in stages + rounds) + polish["moves"]
     times = [e["time_s"] for e in result.history]
     assert all(b >= a for a, b in zip(times, times[1:]))
+
+
+def test_error_bars_that_nearby_polishes_do_not_reproduce_are_not_meaningful():
+    """_judge on a made-up polished result: a component whose checking polishes end more than
+    3 of its standard errors from the answer loses its error bar, with the reason; the others
+    keep theirs, and the fit stays converged (its hard rmse is the expected one)."""
+    import types
+
+    from fitting.schedule import KICK_SE, _judge
+
+    se = np.array([1e-4, 2e-5, 0.02])
+    spec = types.SimpleNamespace(components=["camera[x]", "kd[r]", "spec"])
+    problem = types.SimpleNamespace(spec=spec, n_residuals=10**5)
+    polish = {
+        "expected_rmse": 1e-3,
+        "stderr_half_sigma": list(se * 1.1),  # the blur check passes
+        "spread": {"deviation": [12.6e-4, 1e-5, 0.01]},  # 12.6, 0.5 and 0.5 of them
+    }
+    result = types.SimpleNamespace(
+        problem=problem,
+        q=np.array([13.2, 0.7, 32.0]),
+        q_stderr=se,
+        q_meaningful=np.ones(3, bool),
+        rmse=1e-3,
+        converged=True,
+        message="converged: the polish found no lower hard rmse",
+        polish=polish,
+    )
+    stages = [{"model_bias": 2e-3, "sigma": 0.03125, "gamma": 6e-4}]
+    rounds = [{"sigma": 0.0625, "expected_rmse": 1e-3}]
+    _judge(result, stages, rounds, None, 1.1e-3)
+    assert list(result.q_meaningful) == [False, True, True]
+    assert result.converged and "some standard errors are not meaningful" in result.message
+    message = result.bias["message"]
+    assert message.startswith("some standard errors are not meaningful")
+    assert f"polishes from {KICK_SE:g} standard errors away end up to 12.6 of them" in message
+    assert "sets the uncertainty of camera[x]" in message and "kd[r]" not in message
