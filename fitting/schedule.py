@@ -600,8 +600,9 @@ def _judge(result, stages, rounds, previous, noise) -> None:
     against what the noise and the background leave (``hard_fit``)."""
     bias = stages[-1]["model_bias"]
     se = np.asarray(result.q_stderr, float)
+    per_se = np.where(np.isfinite(se) & (se > 0), se, np.inf)  # divides into standard errors
     shift = np.abs(np.asarray(result.q, float) - previous) if previous is not None else None
-    in_se = shift / np.where(np.isfinite(se) & (se > 0), se, np.inf) if shift is not None else None
+    in_se = shift / per_se if shift is not None else None
     dominated = np.zeros(se.shape, bool)
     notes = []
     if result.polish is not None:  # the hard optimum: no soft stage's answer to compare
@@ -621,9 +622,7 @@ def _judge(result, stages, rounds, previous, noise) -> None:
         )
         spread = result.polish.get("spread")
         if spread is not None:
-            apart = np.asarray(spread["deviation"]) / np.where(
-                np.isfinite(se) & (se > 0), se, np.inf
-            )
+            apart = np.asarray(spread["deviation"]) / per_se
             wide = apart > BIAS_SIGMAS
             dominated |= wide
             worst = int(np.argmax(apart)) if apart.size else 0
@@ -642,11 +641,8 @@ def _judge(result, stages, rounds, previous, noise) -> None:
     if in_se is not None and np.any(in_se > BIAS_SIGMAS):
         dominated |= in_se > BIAS_SIGMAS
         names = [c for c, d in zip(result.problem.spec.components, in_se > BIAS_SIGMAS) if d]
-        polished = result.polish is not None and result.polish["moves"] > 0
-        before = (
-            "the last bias-correction round (before the polish)"
-            if polished
-            else "the bias-correction round before"
+        before = (  # (a polished result has no shift: its answer is the hard model's)
+            "the bias-correction round before"
             if len(rounds) > 1
             else "the last stage"
             if rounds

@@ -221,11 +221,10 @@ def test_faint_coverage_has_finite_derivatives():
     from diffgz.raster import coverage
 
     f32 = jnp.float32
-    covered = jnp.asarray([0.88, 3.5e-19, 0.0], f32)[:, None]
     z_prime = jnp.asarray([0.65, 0.64, 0.3], f32)[:, None]
     gamma = f32(0.01)
 
-    def weights(scale):
+    def weights(scale, covered):
         D = covered * scale
         key = coverage.key_of_coverage(D, z_prime)
         faded = coverage.fade(key, jnp.zeros_like(key[0]), D, gamma)
@@ -236,15 +235,18 @@ def test_faint_coverage_has_finite_derivatives():
     for D0 in ([0.88, 1e-20, 0.0], [0.88, 3.5e-19, 0.0], [3e-19, 2e-19, 0.0]):
         covered = jnp.asarray(D0, f32)[:, None]
         one = f32(1)
-        value = weights(one)
+        value = weights(one, covered)
         assert np.all(np.isfinite(np.asarray(value)))
-        forward = jax.jit(lambda s: jax.jvp(weights, (s,), (one,))[1])(one)
-        reverse = jax.jit(jax.jacrev(weights))(one)
+        forward = jax.jit(lambda s, c: jax.jvp(lambda s: weights(s, c), (s,), (one,))[1])
+        reverse = jax.jit(jax.jacrev(weights))
+        forward, reverse = forward(one, covered), reverse(one, covered)
         assert np.all(np.isfinite(np.asarray(forward))), (D0, forward)
         assert np.all(np.isfinite(np.asarray(reverse))), (D0, reverse)
     # The weights of a pixel with a covering candidate are unchanged by the faint one.
     covered = jnp.asarray([0.88, 3.5e-19, 0.0], f32)[:, None]
-    np.testing.assert_allclose(np.asarray(weights(f32(1)))[[0, 3]], [0.88, 0.12], rtol=1e-6)
+    np.testing.assert_allclose(
+        np.asarray(weights(f32(1), covered))[[0, 3]], [0.88, 0.12], rtol=1e-6
+    )
 
 
 def test_materialized_and_materialized_gradient_change_no_value_or_derivative():
