@@ -1,13 +1,13 @@
-"""fitting.pose_report: LM, BFGS and Adam on the pose problem, error against run time."""
+"""fitting.pose_report: LM, BFGS and Adam on the pose problem, error against run time.
+
+The pose fit itself (issue 11, item 4: 96 px, BFGS) runs in notebook 03, which asserts its
+figures; tests/test_notebooks.py checks the files it writes against its history."""
 
 from __future__ import annotations
-
-import csv
 
 import numpy as np
 import pytest
 
-from diffgz import data
 from diffgz.presets import default_scene
 from fitting.pose_report import (
     CAMERA_OFFSET,
@@ -15,7 +15,6 @@ from fitting.pose_report import (
     LOOKAT_OFFSET,
     pose_errors,
     pose_init,
-    run_pose,
 )
 from fitting.report import time_to
 
@@ -45,47 +44,6 @@ def test_the_pose_start_and_its_errors():
     assert e["material"] == pytest.approx(0.02, rel=1e-5)  # the largest: kd's green
     history = [{"time_s": t, "camera": c} for t, c in [(0, 0.4), (1, 0.2), (2, 0.05), (3, 0.08)]]
     assert time_to(history, 0.1, "camera") == 2 and time_to(history, 0.01, "camera") is None
-
-
-@pytest.mark.slow
-def test_the_pose_fit_recovers_the_camera_and_the_material(tmp_path):
-    """Issue 11's pose fit, at 96 px: BFGS through the sigma schedule, the bias-correction
-    rounds and the polish on the hard rmse, from a camera 0.41 off, a lookat 0.2 off and a
-    fov 2 degrees off, ends within 0.01 of the camera and 5e-3 of the material, converged,
-    with standard errors that cover the truth at 3 sigma where they are called meaningful.
-    The report's files and figures are those of its history. Notebook 03 runs the same fit
-    and reads these programs back from the compilation cache."""
-    scene = data.teapot_or_torus(96)[0]
-    out = run_pose(tmp_path, sizes=(96,), solvers=("bfgs",))
-    for name in ("pose_history.csv", "pose_summary.csv", "pose_summary.md"):
-        assert (tmp_path / name).stat().st_size > 0
-    assert (tmp_path / "pose_error_vs_time.png").stat().st_size > 10_000
-    (row,) = out["summary"]
-    h = out["rows"]
-    assert h[0]["iter"] == 0 and h[0]["time_s"] == 0
-    assert h[0]["camera"] == pytest.approx(np.sqrt(0.17), rel=1e-4)  # the start
-    assert h[0]["material"] < 1e-6 and h[0]["fov"] == pytest.approx(FOV_OFFSET, rel=1e-4)
-    np.testing.assert_allclose([h[0][k] for k in "xyz"], pose_init(scene)["camera"], atol=1e-5)
-    times = [r["time_s"] for r in h]
-    assert times == sorted(times) and len(h) == row["iterations"] + 1 + row["polish_moves"]
-    for t in (0.1, 0.01):
-        assert row[f"time_to_{t:g}"] == time_to(h, t, "camera")
-    stages = [r["stage"] for r in h]  # the sigma stages 0, 1, ..., the rounds, the polish
-    sigma = [s for s in stages if isinstance(s, int)]
-    assert sigma == sorted(sigma) and stages[: len(sigma)] == sigma
-    rest = stages[len(sigma) :]
-    assert rest and all(s.startswith("correction ") for s in rest if s != "polish")
-    assert rest[-1] == "polish" and rest.index("polish") == len(rest) - rest.count("polish")
-    # The acceptance figures (issue 11, item 4).
-    assert row["converged"], row["message"]
-    assert row["final_camera"] < 0.01 and row["final_material"] < 5e-3
-    assert row["final_lookat"] < 0.01 and row["final_fov"] < 0.05
-    assert row["final_camera"] == pytest.approx(h[-1]["camera"], rel=1e-6)
-    assert row["meaningful"] > 0 and row["covered"], row["message"]  # 3 sigma, meaningful ones
-    with open(tmp_path / "pose_history.csv") as f:
-        assert len(list(csv.DictReader(f))) == len(h)
-    md = (tmp_path / "pose_summary.md").read_text()
-    assert "| size | solver | t to camera 0.1 s |" in md and md.count("| 96 |") == 1
 
 
 def test_the_report_plots_leave_the_caller_s_matplotlib_backend_alone(tmp_path):
