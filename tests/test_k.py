@@ -17,10 +17,15 @@ from diffgz.presets import default_scene
 
 @pytest.mark.slow
 def test_looped_occlusion_matches_unrolled():
-    """K = 8 both ways, float64, with coincident layers (z' ties) and empty slots (D = 0)."""
+    """K = 8 and 11 both ways, float64, with coincident layers (z' ties) and empty slots
+    (D = 0)."""
+    for K in (coverage.UNROLLED_UP_TO, coverage.UNROLLED_UP_TO + 3):
+        _looped_matches_unrolled(K)
+
+
+def _looped_matches_unrolled(K):
     with jax.enable_x64(True):
-        rng = np.random.default_rng(0)
-        K = coverage.UNROLLED_UP_TO
+        rng = np.random.default_rng(K)
         D = rng.uniform(0, 1, (K, 5, 7))
         D[2, :2] = 0
         z = rng.uniform(0, 1, (K, 5, 7))

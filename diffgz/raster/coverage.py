@@ -295,20 +295,31 @@ def _occlusion_unrolled(D, z_prime, gamma):
 
 
 def _occlusion_looped(D, z_prime, gamma):
-    """occlusion (K, ...) in a loop over k, each step the K terms of one candidate at once
-    (P_kj = 1 - P_jk as in the unrolled form, for j < k): compiles in constant time, and
-    the gradient recomputes each step (``jax.checkpoint``) so that memory stays K x the
-    pixels, not K^2. Twice the sigmoids of the unrolled form."""
+    """occlusion (K, ...) in a loop over the offset o = 1 .. K - 1 within a pair (j, j + o):
+    each step takes all K - o pairs at that offset at once, as K rows with the last o masked,
+    so that each pair's sigmoid is computed once (as in the unrolled form, P_kj = 1 - P_jk)
+    and no step sums over the candidates. Compiles in constant time; the gradient recomputes
+    each step (``jax.checkpoint``), so that memory stays K x the pixels, not K^2. A loop over
+    k that summed the K terms of one candidate at a time ran 5 to 6 times slower at K = 16
+    and 64 (2026-12-20, 256 x 256)."""
     K = D.shape[0]
     j = jnp.arange(K).reshape((K,) + (1,) * (D.ndim - 1))
+    z_twice, D_twice = jnp.concatenate([z_prime, z_prime]), jnp.concatenate([D, D])
 
     @jax.checkpoint
-    def one(k):
-        a = (z_prime - z_prime[k]) / gamma  # (z'_j - z'_k) / gamma for every j
-        P = jnp.where(j < k, jax.nn.sigmoid(a), 1 - jax.nn.sigmoid(-a))
-        return jnp.sum(jnp.where(j == k, 0, D * P), axis=0)
+    def step(occlusion, o):
+        z_far = jax.lax.dynamic_slice_in_dim(z_twice, o, K)  # row j: candidate j + o (mod K)
+        D_far = jax.lax.dynamic_slice_in_dim(D_twice, o, K)
+        pair = j < K - o  # the rows whose j + o is a candidate, not a wrap-around
+        P = jax.nn.sigmoid((z_prime - z_far) / gamma)  # P_{j, j+o}: j is nearer than j + o
+        occlusion = occlusion + jnp.where(pair, D_far * (1 - P), 0)
+        onto_far = jnp.where(pair, D * P, 0)  # what j hides of j + o, in row j
+        # ... added to row j + o: the rows rotated by o (row k gets onto_far[k - o], and the
+        # rows k < o get masked ones)
+        rotated = jnp.concatenate([onto_far, onto_far])
+        return occlusion + jax.lax.dynamic_slice_in_dim(rotated, K - o, K), None
 
-    return jax.lax.map(one, jnp.arange(K))
+    return jax.lax.scan(step, jnp.zeros_like(D), jnp.arange(1, K))[0]
 
 
 def aggregate(covered, z_prime, gamma, faded=None):
