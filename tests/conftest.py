@@ -31,14 +31,22 @@ from diffgz import data  # noqa: E402
 # modules run first and the notebooks last, so that the notebooks' kernels read those
 # programs back from the compilation cache. pytest-xdist hands each worker a contiguous run
 # of this order and steals from the end of a queue, so the modules lead the order.
+# Notebook 03 is the longest test (its pose fit compiles programs that no module does): it
+# follows the modules it reads from (test_fitting's reference fit and quick report), so
+# that it does not start last and leave one worker running it alone.
 RUN_FIRST = ("test_stability.py", "test_fitting.py", "test_reference.py", "test_frozen.py")
+RUN_EARLY = ("test_notebook_runs[03_material_fitting]",)
 RUN_LAST = ("test_notebooks.py",)
 
 
 def pytest_collection_modifyitems(items):
     def rank(item):
         name = item.path.name
-        return 0 if name in RUN_FIRST else 2 if name in RUN_LAST else 1
+        if name in RUN_FIRST:
+            return 0
+        if item.name in RUN_EARLY:
+            return 1
+        return 3 if name in RUN_LAST else 2
 
     items.sort(key=rank)  # stable: the order within each module is kept
 
