@@ -146,32 +146,41 @@ def test_soft_error_decreases_monotonically_over_sigma(course):
     assert errors[-1] < errors[0] / 50
 
 
-def _scenes():
-    scenes = [("default", default_scene(48, 48)), ("small", small_scene(jnp.float32))]
-    if data.shared_dir() is not None:  # the course's scenes too, where they are found
-        scenes += [
-            (n, diffgz.load_scene(data.scene_file(n)).replace(width=64, height=64))
-            for n in ["pot4.cam.p", "pot4.g", "tri.cam.g"]
-        ]
-    return scenes
+SCENES = ["default", "small", "pot4.cam.p", "pot4.g", "tri.cam.g"]  # the last three: the course's
+
+
+def _scene(name):
+    """The scene ``name`` of SCENES: the built-in torus at 48 px, a small float32 scene, or
+    a course scene at 64 px (the test skips where the course's data are absent)."""
+    if name == "default":
+        return default_scene(48, 48)
+    if name == "small":
+        return small_scene(jnp.float32)
+    if data.shared_dir() is None:
+        pytest.skip(f"course data not found ({data.where_looked()})")
+    return diffgz.load_scene(data.scene_file(name)).replace(width=64, height=64)
 
 
 @pytest.mark.slow
-def test_images_and_gradients_are_finite():
+@pytest.mark.parametrize("name", SCENES)
+def test_images_and_gradients_are_finite(name):
+    """One program a scene (each mode's image comes out of its gradient), one test a scene,
+    so that the test processes share them out."""
+    scene = _scene(name)
+
     def loss(s, mode):
         image = diffgz.render(s, mode)
         return jnp.sum(image**2), image
 
     @eqx.filter_jit
-    def both(scene):  # each mode's image comes out of its gradient: one program a scene
+    def both(scene):
         return {mode: eqx.filter_grad(loss, has_aux=True)(scene, mode) for mode in ("hard", "soft")}
 
-    for name, scene in _scenes():
-        for mode, (grads, image) in both(scene).items():
-            assert image.shape == (scene.height, scene.width, 3), (name, mode)
-            assert np.all(np.isfinite(np.asarray(image))), (name, mode)
-            for leaf in jax.tree_util.tree_leaves(grads):
-                assert np.all(np.isfinite(np.asarray(leaf))), (name, mode)
+    for mode, (grads, image) in both(scene).items():
+        assert image.shape == (scene.height, scene.width, 3), mode
+        assert np.all(np.isfinite(np.asarray(image))), mode
+        for leaf in jax.tree_util.tree_leaves(grads):
+            assert np.all(np.isfinite(np.asarray(leaf))), mode
 
 
 @pytest.mark.slow
