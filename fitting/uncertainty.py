@@ -88,45 +88,73 @@ def analyse(problem, q, at_q=None) -> tuple[dict, np.ndarray, np.ndarray]:
     insensitive = sensitivity < INSENSITIVE_RTOL * (sensitivity.max() if sensitivity.size else 0)
     meaningful = ~involved & ~edge & ~insensitive & (dof > 0)
     stderr = np.where(involved | (dof <= 0), np.nan, stderr)
-    report = {
-        "n_params": n,
+    report = _report(
+        spec,
+        m,
+        rank=rank,
+        identifiable=rank == n and not dead.any(),
+        condition=float(s[0] / s[-1]) if s.size and s[-1] > 0 else float("inf"),
+        singular_values=[float(x) for x in s],
+        null_directions=null,
+        residual_sd=float(np.sqrt(s2)) if dof > 0 else None,
+        at_edge=[names[j] for j in np.flatnonzero(edge)],
+        insensitive=[names[j] for j in np.flatnonzero(insensitive & ~dead)],
+    )
+    return report, stderr, meaningful
+
+
+def _report(
+    spec,
+    m: int,
+    *,
+    rank,
+    identifiable,
+    condition,
+    singular_values,
+    null_directions,
+    residual_sd,
+    at_edge,
+    insensitive,
+    **more,
+) -> dict:
+    """The identifiability report of ``analyse``: every report's keys in one place (what
+    each finding says is the caller's; ``more``: keys only some reports have)."""
+    return {
+        "n_params": len(spec.components),
         "n_residuals": m,
         "rank": rank,
-        "identifiable": rank == n and not dead.any(),
-        "condition": float(s[0] / s[-1]) if s.size and s[-1] > 0 else float("inf"),
-        "singular_values": [float(x) for x in s],
-        "null_directions": null,
-        "residual_sd": float(np.sqrt(s2)) if dof > 0 else None,
+        "identifiable": identifiable,
+        "condition": condition,
+        "singular_values": singular_values,
+        "null_directions": null_directions,
+        "residual_sd": residual_sd,
         "gauge": list(spec.notes),
         "held": list(spec.held),
-        "at_edge": [names[j] for j in np.flatnonzero(edge)],
-        "insensitive": [names[j] for j in np.flatnonzero(insensitive & ~dead)],
+        "at_edge": at_edge,
+        "insensitive": insensitive,
+        **more,
         "scaling": "columns of J scaled to unit length",
     }
-    return report, stderr, meaningful
 
 
 def _non_finite(spec, m: int, count: int) -> dict:
     """``analyse``'s report where the Jacobian or the residual has NaN or Inf entries (a
     renderer bug: it promises finite derivatives for finite scenes)."""
-    return {
-        "n_params": len(spec.components),
-        "n_residuals": m,
-        "rank": 0,
-        "identifiable": False,
-        "condition": float("inf"),
-        "singular_values": [],
-        "null_directions": [],
-        "residual_sd": None,
-        "gauge": list(spec.notes),
-        "held": list(spec.held),
-        "at_edge": [],
-        "insensitive": [],
-        "non_finite": count,
-        "why": f"the Jacobian or the residual has NaN or Inf entries in {count} of {m} "
+    return _report(
+        spec,
+        m,
+        rank=0,
+        identifiable=False,
+        condition=float("inf"),
+        singular_values=[],
+        null_directions=[],
+        residual_sd=None,
+        at_edge=[],
+        insensitive=[],
+        non_finite=count,
+        why=f"the Jacobian or the residual has NaN or Inf entries in {count} of {m} "
         "residuals: no standard errors (please report this scene)",
-        "scaling": "columns of J scaled to unit length",
-    }
+    )
 
 
 def at_edge(spec, q) -> np.ndarray:
