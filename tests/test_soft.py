@@ -10,7 +10,6 @@ import numpy as np
 import pytest
 
 import diffgz
-from diffgz import data
 from diffgz.presets import default_scene
 from diffgz.scene import Material, Mesh, make_scene
 
@@ -149,24 +148,19 @@ def test_soft_error_decreases_monotonically_over_sigma(course):
 SCENES = ["default", "small", "pot4.cam.p", "pot4.g", "tri.cam.g"]  # the last three: the course's
 
 
-def _scene(name):
-    """The scene ``name`` of SCENES: the built-in torus at 48 px, a small float32 scene, or
-    a course scene at 64 px (the test skips where the course's data are absent)."""
-    if name == "default":
-        return default_scene(48, 48)
-    if name == "small":
-        return small_scene(jnp.float32)
-    if data.shared_dir() is None:
-        pytest.skip(f"course data not found ({data.where_looked()})")
-    return diffgz.load_scene(data.scene_file(name)).replace(width=64, height=64)
-
-
 @pytest.mark.slow
 @pytest.mark.parametrize("name", SCENES)
-def test_images_and_gradients_are_finite(name):
+def test_images_and_gradients_are_finite(name, request):
     """One program a scene (each mode's image comes out of its gradient), one test a scene,
-    so that the test processes share them out."""
-    scene = _scene(name)
+    so that the test processes share them out: the built-in torus at 48 px, a small float32
+    scene, and the course's scenes at 64 px (skipped where the course's data are absent)."""
+    if name == "default":
+        scene = default_scene(48, 48)
+    elif name == "small":
+        scene = small_scene(jnp.float32)
+    else:
+        course = request.getfixturevalue("course")
+        scene = diffgz.load_scene(course.scenes / f"{name}.json").replace(width=64, height=64)
 
     def loss(s, mode):
         image = diffgz.render(s, mode)

@@ -231,15 +231,16 @@ def test_faint_coverage_has_finite_derivatives():
         w, background = coverage.aggregate(D, z_prime, gamma, faded)
         return jnp.concatenate([w.ravel(), background.ravel()])
 
+    one = f32(1)
+    # Under jit (where the NaN showed), compiled once for the three cases.
+    forward_of = jax.jit(lambda s, c: jax.jvp(lambda s: weights(s, c), (s,), (one,))[1])
+    reverse_of = jax.jit(jax.jacrev(weights))
     # A faint one beside a covering one; only faint ones.
     for D0 in ([0.88, 1e-20, 0.0], [0.88, 3.5e-19, 0.0], [3e-19, 2e-19, 0.0]):
         covered = jnp.asarray(D0, f32)[:, None]
-        one = f32(1)
         value = weights(one, covered)
         assert np.all(np.isfinite(np.asarray(value)))
-        forward = jax.jit(lambda s, c: jax.jvp(lambda s: weights(s, c), (s,), (one,))[1])
-        reverse = jax.jit(jax.jacrev(weights))
-        forward, reverse = forward(one, covered), reverse(one, covered)
+        forward, reverse = forward_of(one, covered), reverse_of(one, covered)
         assert np.all(np.isfinite(np.asarray(forward))), (D0, forward)
         assert np.all(np.isfinite(np.asarray(reverse))), (D0, reverse)
     # The weights of a pixel with a covering candidate are unchanged by the faint one.
