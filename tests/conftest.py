@@ -4,6 +4,7 @@ compilation cache the tests share. Tests take these as fixtures; nothing here is
 
 from __future__ import annotations
 
+import json
 import os
 import tempfile
 from pathlib import Path
@@ -49,6 +50,67 @@ def pytest_collection_modifyitems(items):
         return 3 if name in RUN_LAST else 2
 
     items.sort(key=rank)  # stable: the order within each module is kept
+
+
+# Seconds each test spends tracing, lowering and compiling (JAX's monitoring events), summed
+# over the test processes and printed after pytest's durations: where the suite's time goes.
+_COMPILE_EVENTS = {
+    "/jax/core/compile/jaxpr_trace_duration": "trace",
+    "/jax/core/compile/jaxpr_to_mlir_module_duration": "lower",
+    "/jax/core/compile/backend_compile_duration": "compile",
+}
+_compile_log = {"test": None, "seconds": {}}
+
+
+def _on_duration(event, duration, **_):
+    kind = _COMPILE_EVENTS.get(event)
+    if kind is not None:
+        row = _compile_log["seconds"].setdefault(_compile_log["test"] or "(collection)", {})
+        row[kind] = row.get(kind, 0.0) + duration
+
+
+def pytest_configure(config):
+    if not hasattr(config, "workerinput"):  # the controller (or the only process)
+        os.environ["DIFFGZ_TEST_COMPILE_LOG"] = tempfile.mkdtemp(prefix="diffgz-compile-")
+    jax.monitoring.register_event_duration_secs_listener(_on_duration)
+
+
+@pytest.hookimpl(hookwrapper=True)
+def pytest_runtest_protocol(item):
+    _compile_log["test"] = item.nodeid
+    yield
+    _compile_log["test"] = None
+
+
+def pytest_sessionfinish(session):
+    where = os.environ.get("DIFFGZ_TEST_COMPILE_LOG")
+    if where and Path(where).is_dir():
+        name = getattr(session.config, "workerinput", {}).get("workerid", "main")
+        (Path(where) / f"{name}.json").write_text(json.dumps(_compile_log["seconds"]))
+
+
+def pytest_terminal_summary(terminalreporter, config):
+    where = os.environ.get("DIFFGZ_TEST_COMPILE_LOG")
+    if hasattr(config, "workerinput") or not where or not Path(where).is_dir():
+        return
+    rows: dict[str, dict[str, float]] = {}
+    for part in sorted(Path(where).glob("*.json")):
+        for test, row in json.loads(part.read_text()).items():
+            for kind, s in row.items():
+                rows.setdefault(test, {})[kind] = rows.setdefault(test, {}).get(kind, 0.0) + s
+    if not rows:
+        return
+    kinds = ("trace", "lower", "compile")
+    total = {k: sum(r.get(k, 0.0) for r in rows.values()) for k in kinds}
+    write = terminalreporter.write_line
+    terminalreporter.section("seconds spent tracing, lowering and compiling (JAX programs)")
+    write(
+        "in the test processes (not the notebooks' kernels or the command lines' processes): "
+        + ", ".join(f"{k} {total[k]:.0f} s" for k in kinds)
+    )
+    top = sorted(rows.items(), key=lambda kv: -sum(kv[1].values()))[:15]
+    for test, row in top:
+        write(" ".join(f"{row.get(k, 0.0):7.1f}" for k in kinds) + f"  {test}")
 
 
 class Course(NamedTuple):
