@@ -10,16 +10,6 @@ import tempfile
 from pathlib import Path
 from typing import NamedTuple
 
-# Compiling is most of a first run of the suite (the table after pytest's durations). XLA's
-# CPU compiler takes about 45% less time with LLVM's optimisation level 1 and without the
-# new fusion emitters, and the programs run up to 30% slower, which the tests, mostly
-# compiling, do not notice (python -m bench.test_flags measures both). Set before JAX makes
-# its CPU client, and inherited by the notebooks' kernels and the command lines the tests
-# run; DIFFGZ_TEST_XLA_DEFAULTS=1 runs the tests with XLA's own defaults.
-TEST_XLA_FLAGS = "--xla_backend_optimization_level=1 --xla_cpu_use_fusion_emitters=false"
-if os.environ.get("DIFFGZ_TEST_XLA_DEFAULTS", "0") in ("", "0"):
-    os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} {TEST_XLA_FLAGS}".strip()
-
 import jax
 import jax.numpy as jnp
 import numpy as np

@@ -55,9 +55,9 @@ SCRIPT = textwrap.dedent(
 
 @pytest.mark.slow
 def test_sharded_batch_matches_unsharded():
-    # Two CPU devices, with the flags the test processes run with (tests/conftest.py).
-    flags = f"{os.environ.get('XLA_FLAGS', '')} --xla_force_host_platform_device_count=2"
-    env = dict(os.environ, XLA_FLAGS=flags.strip(), JAX_PLATFORMS="cpu")
+    env = dict(
+        os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2", JAX_PLATFORMS="cpu"
+    )
     result = subprocess.run(
         [sys.executable, "-c", SCRIPT], env=env, capture_output=True, text=True, timeout=600
     )
