@@ -33,8 +33,8 @@ from diffgz import data  # noqa: E402
 # programs back from the compilation cache. pytest-xdist hands each worker a contiguous run
 # of this order and steals from the end of a queue, so the modules lead the order.
 # Notebook 03 is the longest test (its pose fit compiles programs that no module does): it
-# follows the modules it reads from (test_fitting's reference fit and quick report), so
-# that it does not start last and leave one worker running it alone.
+# follows the modules it reads from (test_fitting's reference fit and its quick report's
+# fits), so that it does not start last and leave one worker running it alone.
 RUN_FIRST = ("test_stability.py", "test_fitting.py", "test_reference.py", "test_frozen.py")
 RUN_EARLY = ("test_notebook_runs[03_material_fitting]",)
 RUN_LAST = ("test_notebooks.py",)

@@ -199,7 +199,7 @@ def test_several_targets_share_the_parameters():
 @pytest.mark.parametrize("solver", ["gn", "dogleg", "bfgs", "adam"])
 def test_every_solver_recovers_the_material(solver):
     """The quick report's fit (Ka, Kd, Ks and spec of the teapot at 64 px, or of the torus)
-    by each solver: the programs of test_report_quick and notebook 03, compiled once."""
+    by each solver: the programs of notebook 03's quick report, compiled once."""
     from fitting.report import run_one
 
     result, _ = run_one(64, "hard", "none", solver, 3000 if solver == "adam" else None)
@@ -380,25 +380,6 @@ def test_cli_demo_needs_no_files(tmp_path):
     params = json.loads((tmp_path / "demo.json").read_text())["params"]["material"]
     np.testing.assert_allclose(params["kd"], 0.7, atol=0.005)
     assert abs(params["spec"] - 32) < 0.5
-
-
-@pytest.mark.slow
-def test_report_quick(tmp_path):
-    from fitting.report import run_report
-
-    out = run_report(tmp_path, quick=True, modes=("hard",))
-    for name in ("history.csv", "summary.csv", "summary.md", "error_vs_time.png"):
-        assert (tmp_path / name).stat().st_size > 0
-    rows = {(r["target"], r["solver"]): r for r in out["summary"]}
-    assert len(rows) == 10
-    for solver in ("lm", "gn", "dogleg", "bfgs"):
-        assert rows[("none", solver)]["time_to_0.0001"] is not None
-        # 8-bit targets: the rounding leaves an error floor above 1e-4 at 64 px, below 1e-2.
-        assert 1e-4 < rows[("8-bit", solver)]["final_error"] < 1e-2
-    assert "Adam / LM" in (tmp_path / "summary.md").read_text()
-    # One name for the target column in both files.
-    assert (tmp_path / "summary.csv").read_text().splitlines()[0].split(",")[2] == "target"
-    assert "| size | mode | target |" in (tmp_path / "summary.md").read_text()
 
 
 @pytest.mark.slow

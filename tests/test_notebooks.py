@@ -1,5 +1,6 @@
 """Every notebook in notebooks/ runs top to bottom (each checks its own results), and the
-files that notebook 03's reports write are checked against their history."""
+files that notebook 03's reports write (the quick fitting report, the pose report) are
+checked: what the fits reached, and the pose fit's history."""
 
 from __future__ import annotations
 
@@ -84,4 +85,30 @@ def _pose_report_files(out: Path):
     assert "| size | solver | t to camera 0.1 s |" in md and md.count("| 96 |") == 1
 
 
-FILE_CHECKS = {"03_material_fitting": _pose_report_files}
+def _quick_report_files(out: Path):
+    """Notebook 03 runs the quick fitting report (``run_report(quick=True)``: 64 px, hard
+    and soft, noiseless and 8-bit targets, five solvers each) and shows its figure and table.
+    Here: its files, and what the fits reached. (This was tests/test_fitting.py's
+    test_report_quick, which ran the report's hard half a second time.)"""
+    for name in ("history.csv", "summary.csv", "summary.md", "error_vs_time.png"):
+        assert (out / name).stat().st_size > 0, name
+    with open(out / "summary.csv") as f:
+        summary = list(csv.DictReader(f))
+    assert list(summary[0])[2] == "target"  # one name for the target column in both files
+    rows = {(r["mode"], r["target"], r["solver"]): r for r in summary}
+    assert len(rows) == len(summary) == 20
+    for mode in ("hard", "soft"):
+        for solver in ("lm", "gn", "dogleg", "bfgs"):
+            assert rows[(mode, "none", solver)]["time_to_0.0001"] != "", (mode, solver)
+            # 8-bit targets: the rounding leaves an error floor above 1e-4 at 64 px, below 1e-2.
+            assert 1e-4 < float(rows[(mode, "8-bit", solver)]["final_error"]) < 1e-2, solver
+    md = (out / "summary.md").read_text()
+    assert "Adam / LM" in md and "| size | mode | target |" in md
+
+
+def _material_fitting_files(out: Path):
+    _quick_report_files(out)
+    _pose_report_files(out)
+
+
+FILE_CHECKS = {"03_material_fitting": _material_fitting_files}
