@@ -142,7 +142,10 @@ def rasterize(
 
 # Dense fragments are shaded as listed rows (``raster.list_rows``) at the first of these
 # sizes (fractions of H x W) that holds the rows drawn, and as they are where none does.
-LISTED_SIZES = (3 / 8, 3 / 4, 3 / 2)
+# Every size is a branch, compiled forward and backward: (3/8, 3/4, 3/2) compiled the
+# teapot's gradient in Kd at 256 px in 7.6 s (hard) and 16.6 s (soft), these two in 5.5 and
+# 15.0 s, with the same images and warm times within the noise (one process, 2026-12-21).
+LISTED_SIZES = (1 / 2, 3 / 2)
 # Images of fewer pixels are shaded dense: there, listing saves little of the run and its
 # branches (compiled each, and again in the gradient) double to triple the compile time
 # (python -m bench.shading_listing measures both).
