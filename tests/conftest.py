@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import tempfile
 from pathlib import Path
 from typing import NamedTuple
@@ -95,9 +96,11 @@ def pytest_terminal_summary(terminalreporter, config):
         return
     rows: dict[str, dict[str, float]] = {}
     for part in sorted(Path(where).glob("*.json")):
-        for test, row in json.loads(part.read_text()).items():
-            for kind, s in row.items():
-                rows.setdefault(test, {})[kind] = rows.setdefault(test, {}).get(kind, 0.0) + s
+        for test, seconds in json.loads(part.read_text()).items():
+            row = rows.setdefault(test, {})
+            for kind, s in seconds.items():
+                row[kind] = row.get(kind, 0.0) + s
+    shutil.rmtree(where, ignore_errors=True)
     if not rows:
         return
     kinds = ("trace", "lower", "compile")
@@ -108,9 +111,10 @@ def pytest_terminal_summary(terminalreporter, config):
         "in the test processes (not the notebooks' kernels or the command lines' processes): "
         + ", ".join(f"{k} {total[k]:.0f} s" for k in kinds)
     )
+    write("".join(f"{k:>8}" for k in kinds) + "  test")
     top = sorted(rows.items(), key=lambda kv: -sum(kv[1].values()))[:15]
     for test, row in top:
-        write(" ".join(f"{row.get(k, 0.0):7.1f}" for k in kinds) + f"  {test}")
+        write("".join(f"{row.get(k, 0.0):8.1f}" for k in kinds) + f"  {test}")
 
 
 class Course(NamedTuple):
