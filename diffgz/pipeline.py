@@ -142,9 +142,9 @@ def rasterize(
 
 # Dense fragments are shaded as listed rows (``raster.list_rows``) at the first of these
 # sizes (fractions of H x W) that holds the rows drawn, and as they are where none does.
-# Every size is a branch, compiled forward and backward: (3/8, 3/4, 3/2) compiled the
-# teapot's gradient in Kd at 256 px in 7.6 s (hard) and 16.6 s (soft), these two in 5.5 and
-# 15.0 s, with the same images and warm times within the noise (one process, 2026-12-21).
+# Every size is a branch of a lax.switch, compiled forward and backward: these two compile
+# the teapot's gradient at 256 px 10 to 28% faster than three sizes (3/8, 3/4, 3/2) did,
+# with the same images and run times within the noise.
 LISTED_SIZES = (1 / 2, 3 / 2)
 # Images of fewer pixels are shaded dense: there, listing saves little of the run and its
 # branches (compiled each, and again in the gradient) double to triple the compile time

@@ -233,7 +233,8 @@ def test_listed_shading_at_every_size_is_dense_shading(monkeypatch):
                 np.asarray(diffgz.shade(frags, scene)), np.asarray(dense), atol=1e-6
             )
     jax.clear_caches()  # the programs traced with listing below LISTED_FROM
-    # Hard rows are at most H x W: its sizes are those below 1, and then the dense branch.
-    hard_sizes = sum(f < 1 for f in render_module.LISTED_SIZES)
-    assert {level for mode, level in levels if mode == "hard"} == set(range(hard_sizes + 1))
-    assert {level for mode, level in levels if mode == "soft"} == {0, 1, 2}  # 2: dense
+    # Every branch is taken, the dense one (the last level) included. Hard rows are at most
+    # H x W, so hard mode lists at the sizes below 1; soft mode (K = 4) at every size.
+    listed = render_module.LISTED_SIZES
+    for mode, n in (("hard", sum(f < 1 for f in listed)), ("soft", len(listed))):
+        assert {level for m, level in levels if m == mode} == set(range(n + 1)), mode
