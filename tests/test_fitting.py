@@ -475,3 +475,36 @@ def test_cli_wrong_fit_exits_3_and_multistart_finds_the_answer(tmp_path, course)
     np.testing.assert_allclose(
         json.loads((tmp_path / "b.json").read_text())["params"]["material"]["kd"], 0.7, atol=0.005
     )
+
+
+def test_jacobian_once_is_the_residuals_derivative():
+    """The least-squares solvers' residual (``solvers.jacobian_once``): the same values, and
+    forward-mode derivatives (jvp, linearize, jacfwd) those of the plain function, with its
+    data traced (as in a fit's compiled step)."""
+    import jax
+    import jax.numpy as jnp
+
+    from fitting.solvers import jacobian_once
+
+    def residual(u, args):
+        a, b = args
+        return jnp.concatenate([jnp.sin(u * a), u[:1] * u[1:] - b, jnp.exp(u)])
+
+    wrapped = jacobian_once(residual)
+    u = jnp.array([0.3, -1.2, 2.0])
+    args = (jnp.array([1.5, 0.5, -2.0]), jnp.array([0.1, 0.2]))
+    du = jnp.array([0.7, -0.4, 1.1])
+
+    @jax.jit
+    def both(u, args, du):
+        return jax.jvp(lambda x: wrapped(x, args), (u,), (du,)), jax.jacfwd(wrapped)(u, args)
+
+    (value, tangent), J = both(u, args, du)
+    want_value, want_tangent = jax.jvp(lambda x: residual(x, args), (u,), (du,))
+    want_J = jax.jacfwd(residual)(u, args)
+    assert J.shape == (8, 3)
+    np.testing.assert_allclose(value, want_value, rtol=1e-6)
+    np.testing.assert_allclose(tangent, want_tangent, rtol=1e-6, atol=1e-7)
+    np.testing.assert_allclose(J, want_J, rtol=1e-6, atol=1e-7)
+    _, linear = jax.linearize(lambda x: wrapped(x, args), u)
+    np.testing.assert_allclose(jax.vmap(linear, out_axes=-1)(jnp.eye(3)), want_J, rtol=1e-6)
