@@ -242,13 +242,26 @@ def hard_fit(problem, q, noise: float | None, renders=None) -> tuple[float, floa
 
 def hard_rmse(problem, q) -> float:
     """rms over the pixels that count of hard(q) - target, float64: one hard render a view."""
-    total = count = 0.0
-    for view, (target, mask) in enumerate(zip(problem.data.targets, problem.data.masks)):
-        hard = np.asarray(problem.render(q, view, mode="hard"), np.float64)
-        m = np.asarray(mask, np.float64)
-        total += float(np.sum(m * (hard - np.asarray(target, np.float64)) ** 2))
-        count += float(np.sum(m)) * hard.shape[-1]
-    return math.sqrt(total / max(count, 1.0))
+    return hard_rmse_of(problem)(q)
+
+
+def hard_rmse_of(problem):
+    """``hard_rmse`` as a function of q alone, with the targets and masks read into float64
+    once: a polish evaluates it thousands of times."""
+    views = [
+        (np.asarray(target, np.float64), np.asarray(mask, np.float64))
+        for target, mask in zip(problem.data.targets, problem.data.masks)
+    ]
+    count = max(sum(float(np.sum(m)) * target.shape[-1] for target, m in views), 1.0)
+
+    def at(q) -> float:
+        total = 0.0
+        for view, (target, m) in enumerate(views):
+            hard = np.asarray(problem.render(q, view, mode="hard"), np.float64)
+            total += float(np.sum(m * (hard - target) ** 2))
+        return math.sqrt(total / count)
+
+    return at
 
 
 def polish_hard(
@@ -279,11 +292,12 @@ def polish_hard(
     "evaluations": the cap), "time_s"}."""
     t0 = time.perf_counter()
     q = np.asarray(q, np.float64)
-    best = first = hard_rmse(problem, q)
+    rmse = hard_rmse_of(problem)
+    best = first = rmse(q)
     path, n = [], 1
     for restart in range(restarts + 1):
         moves = len(path)
-        q, best, n, h = _pattern_search(problem, q, best, n, start, floor, evals, path, t0)
+        q, best, n, h = _pattern_search(problem, rmse, q, best, n, start, floor, evals, path, t0)
         if n >= evals or len(path) == moves:
             break
     return {
@@ -299,10 +313,11 @@ def polish_hard(
     }
 
 
-def _pattern_search(problem, q, best, n, h, floor, evals, path, t0):
-    """One search of ``polish_hard`` from q (hard rmse best, n renders so far), along the
-    soft Jacobian's singular directions at q; appends its moves to path. Returns (q, its
-    hard rmse, the renders so far, the last step size)."""
+def _pattern_search(problem, rmse, q, best, n, h, floor, evals, path, t0):
+    """One search of ``polish_hard`` from q (hard rmse best, n renders so far; ``rmse``:
+    ``hard_rmse_of``), along the soft Jacobian's singular directions at q; appends its moves
+    to path. Returns (q, its hard rmse, the renders so far, the last step size)."""
+    import jax
     import jax.numpy as jnp
 
     spec = problem.spec
@@ -314,8 +329,11 @@ def _pattern_search(problem, q, best, n, h, floor, evals, path, t0):
     keep = S > 1e-6 * S[0]
     directions = Vt[keep] / S[keep, None]
 
+    # One compiled program: the bijectors' operations one at a time cost more than a render.
+    q_of_u = jax.jit(spec.q_of_u)
+
     def q_of(u):
-        return np.asarray(spec.q_of_u(jnp.asarray(u, dtype)), np.float64)
+        return np.asarray(q_of_u(jnp.asarray(u, dtype)), np.float64)
 
     while h >= floor * best and n < evals:
         moved = False
@@ -324,7 +342,7 @@ def _pattern_search(problem, q, best, n, h, floor, evals, path, t0):
                 if n >= evals:
                     break
                 trial = q_of(u + sign * h * d)
-                value, n = hard_rmse(problem, trial), n + 1
+                value, n = rmse(trial), n + 1
                 if value < best:
                     u, q, best, moved = u + sign * h * d, trial, value, True
                     path.append((time.perf_counter() - t0, q, value))
