@@ -30,7 +30,7 @@ from diffgz.scene import as_array
 from .errors import FitArgumentError, FitError
 from . import bijectors
 from .params import q_to_p
-from .uncertainty import analyse, at_edge
+from .uncertainty import analyse, at_edge, value_and_jacobian
 
 SOLVERS = ("lm", "gn", "dogleg", "bfgs", "adam")
 LEAST_SQUARES = ("lm", "gn", "dogleg")
@@ -56,12 +56,7 @@ def jacobian_once(residual):
     @f.defjvp
     def f_jvp(args, primals, tangents):
         (u,), (du,) = primals, tangents
-        basis = jnp.eye(u.shape[0], dtype=u.dtype)
-
-        def along(t):
-            return jax.jvp(lambda x: residual(x, args), (u,), (t,))
-
-        r, J = jax.vmap(along, out_axes=(None, -1))(basis)
+        r, J = value_and_jacobian(lambda x: residual(x, args), u)
         return r, J @ du
 
     return f
