@@ -30,34 +30,41 @@ from diffgz.scene import as_array
 from .errors import FitArgumentError, FitError
 from . import bijectors
 from .params import q_to_p
-from .uncertainty import analyse, at_edge, value_and_jacobian
+from .uncertainty import analyse, at_edge, jacobian_program
 
 SOLVERS = ("lm", "gn", "dogleg", "bfgs", "adam")
 LEAST_SQUARES = ("lm", "gn", "dogleg")
 DEFAULT_STEPS = {"lm": 100, "gn": 100, "dogleg": 100, "bfgs": 500, "adam": 3000}
 
 
-def jacobian_once(residual):
-    """``residual(u, args)`` whose forward-mode derivative is its Jacobian J, computed once
-    (a batch of jvps, one per component of u) beside the residual, then J du.
+def given_jacobian(dq_du):
+    """The least-squares solvers' residual in u, from r and J computed apart: ``f(u, (data,
+    scale, (r, J_q, u_at)))`` returns r, and its forward-mode derivative is J_u du, with
+    J_u = J_q dq/du / scale the chain rule through the elementwise bijectors (``dq_du``).
 
-    A least-squares solver takes ``jax.linearize`` of its residual and applies the linear
-    part to the basis (J, for its step) and to steps: the renderer's forward pass then
-    stores its intermediates for a tangent program that runs apart from it, once per place
-    it is applied. Formed here instead, the soft field-of-view and Kd fit of the torus at
-    48 px compiled its LM step in half the CPU time and ran each step 1.6 times faster, to
-    the same iterates within 1e-5 after 60 steps (float32). Only forward mode is defined
-    beyond the first derivative, J du; args are not differentiated (a solver's data)."""
+    optimistix's LM, Gauss-Newton and Dogleg evaluate their residual at one point a step,
+    the trial point ``y_eval`` that the step before left in their state (``jax.linearize``
+    there). ``solve`` computes r and J in q at that point with the problem's Jacobian
+    program (``uncertainty.jacobian_program``), which is then compiled once per problem
+    and shared by the three solvers, the schedule and the polish, and each solver's step
+    compiles only its linear algebra. Evaluated anywhere but at u_at, the point r and J
+    belong to, f is NaN, so that a solver that evaluated its residual elsewhere would stop
+    the fit at a non-finite loss (``solve``'s message) instead of taking another point's
+    values (a run-time error would put a host callback in the step, which JAX's persistent
+    cache cannot keep).
+    Only forward mode is defined beyond the first derivative, J_u du."""
 
     @functools.partial(jax.custom_jvp, nondiff_argnums=(1,))
     def f(u, args):
-        return residual(u, args)
+        _, _, (r, _, u_at) = args
+        return jnp.where(jnp.all(u == u_at), r, jnp.nan)  # (see above)
 
     @f.defjvp
     def f_jvp(args, primals, tangents):
         (u,), (du,) = primals, tangents
-        r, J = value_and_jacobian(lambda x: residual(x, args), u)
-        return r, J @ du
+        _, scale, (_, J_q, _) = args
+        J_u = J_q * (dq_du(u / scale) / scale)
+        return f(u, args), J_u @ du
 
     return f
 
@@ -191,9 +198,9 @@ def solve(
     Times, which add up to the call's: compile_s from the call to the first iteration
     (tracing, or reading back, and compiling init and the step, and the first loss); wall_s the
     iterations; analysis_s what follows them (standard errors, identifiability, the checks
-    behind "converged"). A least-squares solver's standard errors use the Jacobian its state
-    holds at the last accepted step (the linear part of its ``jax.linearize``, J du with J
-    formed once: ``jacobian_once``), so the residual is not compiled again for them.
+    behind "converged"). LM, Gauss-Newton and Dogleg take r and J at each step's trial
+    point from the problem's Jacobian program (``given_jacobian``), and their standard
+    errors use the Jacobian their state holds at the last accepted step.
     History entries: iter, time_s (since the first iteration), loss, rmse, params (named
     and nested as ``FitResult.params``), q (the solver's coordinates, ``params`` module).
     scale: the solver steps in u * scale (default 1: u itself), so that a damped step (LM's
@@ -207,25 +214,42 @@ def solve(
     spec, data = problem.spec, problem.data
     dtype = data.targets[0].dtype
 
-    def residual_u(us, args):  # us = u * scale; args = (data, scale)
-        d, s = args
+    def residual_u(us, args):  # us = u * scale; args = (data, scale) (and r and J given)
+        d, s = args[:2]
         return problem.residual(spec.q_of_u(us / s), d)
 
     def loss_of(u, d):
         r = residual_u(u, d)
         return 0.5 * jnp.sum(r * r)
 
-    least_squares_residual = jacobian_once(residual_u)
+    least_squares = solver in LEAST_SQUARES
+    given_residual = given_jacobian(spec.dq_du)
 
-    def fn(u, d):  # least squares: the residual; minimisers: 0.5 |r|^2
-        if solver in LEAST_SQUARES:
-            return least_squares_residual(u, d), None
+    def fn(u, d):  # least squares: the residual (r, J given in d); minimisers: 0.5 |r|^2
+        if least_squares:
+            return given_residual(u, d), None
         return loss_of(u, d), None
 
     tags = frozenset()
     scale = np.ones(spec.size) if scale is None else np.asarray(scale, float)
     u0 = as_array(spec.u_of_q(problem.q0) * scale, dtype)
     data = (data, as_array(scale, dtype))
+    if least_squares:
+        # r and J at the solver's next trial point, from the problem's Jacobian program
+        # (``given_jacobian``): the steps' programs hold no renderer.
+        jacobian_at = jacobian_program(problem)
+        q_of_us = jax.jit(lambda us, s: spec.q_of_u(us / s))
+
+        def given_at(u_eval):
+            J, r = jacobian_at(q_of_us(u_eval, data[1]), problem.data)
+            return r, J, u_eval
+
+        m = sum(int(np.size(t)) for t in problem.data.targets)  # the residual's length
+        given0 = (jnp.zeros(m, dtype), jnp.zeros((m, spec.size), dtype), u0)
+        data = (*data, given0)
+
+    def with_given(d, given):  # the step's data, with r and J at its trial point
+        return (*d[:2], given) if least_squares else d
 
     def init(u, d):
         f_struct, aux_struct = jax.eval_shape(fn, u, d)
@@ -246,19 +270,22 @@ def solve(
         tree = jax.tree_util.tree_structure(shapes)
         return eqx.combine(jax.tree_util.tree_unflatten(tree, arrays), others)
 
-    def step_arrays(u, arrays, d):
+    def step_arrays(u, arrays, d, given):
+        d = with_given(d, given)
         state = state_of(u, arrays, d)
         u, state, _ = optimiser.step(fn, u, d, {}, state, tags)
         done, result = optimiser.terminate(fn, u, d, {}, state, tags)
         loss = _loss_from_state(state)
         if loss is None or solver == "adam":  # Adam's state holds the loss before its update
             loss = loss_of(u, d)
-        return u, _arrays(state), done, result, loss, spec.q_of_u(u / d[1])
+        # (Least squares: the next trial point, where the next step evaluates the residual.)
+        u_eval = state.y_eval if least_squares else u
+        return u, _arrays(state), done, result, loss, spec.q_of_u(u / d[1]), u_eval
 
     def linearised(u, arrays, d):
         # A least-squares state holds the residual and its linearisation (jax.linearize) at
-        # the accepted u: J in u from the linear part alone (J du, ``jacobian_once``), and
-        # dq/du, without tracing the residual again.
+        # the accepted u: J in u from the linear part alone (J_u du, ``given_jacobian``),
+        # and dq/du, without computing the residual again.
         info = state_of(u, arrays, d).f_info
         return info.jac.as_matrix(), info.residual, spec.dq_du(u / d[1])
 
@@ -268,15 +295,18 @@ def solve(
     state = kept("fit-init", init_arrays, u0, data)(u0, data)
     if not evaluates_first:
         *state, loss0 = state
-    step_c = kept("fit-step", step_arrays, u0, state, data)
+    given = data[2] if least_squares else ()
+    step_c = kept("fit-step", step_arrays, u0, state, data, given)
     n_state = len(state)
 
-    def unpacked(out):  # the step program's outputs: u, state, done, code, loss, q
+    def stepped(u, state, u_eval):  # u, state, done, code, loss, q, the next u_eval
+        out = step_c(u, state, data, given_at(u_eval) if least_squares else ())
         return out[0], out[1 : 1 + n_state], *out[1 + n_state :]
 
     state_at_u = None  # the solver's state at u, once a step has been taken
+    u_eval = u0  # where the next step evaluates the residual (least squares)
     if evaluates_first:  # (u stays u0; the state now holds the residual there)
-        _, state, _, _, loss0, _ = unpacked(step_c(u0, state, data))
+        _, state, _, _, loss0, _, u_eval = stepped(u0, state, u_eval)
         state_at_u = state if math.isfinite(float(loss0)) else None
     report, finish = _progress(progress, max_steps)
     n_res = problem.n_residuals
@@ -295,7 +325,7 @@ def solve(
     q_at_u = None  # q of the last accepted step's u, as its program computed it
     try:
         for it in range(1, max_steps + 1):
-            u_new, state, done, code, loss, q = unpacked(step_c(u, state, data))
+            u_new, state, done, code, loss, q, u_eval = stepped(u, state, u_eval)
             loss = float(loss)
             elapsed = time.perf_counter() - t_start
             if not math.isfinite(loss) or not np.all(np.isfinite(np.asarray(u_new))):

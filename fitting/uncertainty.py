@@ -40,15 +40,22 @@ def value_and_jacobian(f, x):
     return jax.vmap(lambda t: jax.jvp(f, (x,), (t,)), out_axes=(None, -1))(basis)
 
 
-def jacobian(problem, q) -> tuple[np.ndarray, np.ndarray]:
-    """(J (m x n), r (m,)) at q, in float64 numpy."""
-    q = as_array(q, problem.data.targets[0].dtype)
+def jacobian_program(problem):
+    """The problem's compiled (q, data) -> [J (m, n), r (m,)] in its dtype, one program per
+    problem (``Problem.compiled``): the least-squares solvers' steps (``solvers.solve``),
+    the standard errors, the schedule's scales and the polish's directions all read it."""
+    dtype = problem.data.targets[0].dtype
 
     def both(q, data):
         r, J = value_and_jacobian(lambda x: problem.residual(x, data), q)
         return J, r
 
-    J, r = problem.compiled("fit-jacobian", both, q, problem.data)(q, problem.data)
+    return problem.compiled("fit-jacobian", both, as_array(problem.q0, dtype), problem.data)
+
+
+def jacobian(problem, q) -> tuple[np.ndarray, np.ndarray]:
+    """(J (m x n), r (m,)) at q, in float64 numpy."""
+    J, r = jacobian_program(problem)(as_array(q, problem.data.targets[0].dtype), problem.data)
     return np.asarray(J, np.float64), np.asarray(r, np.float64)
 
 

@@ -112,7 +112,8 @@ def pytest_terminal_summary(terminalreporter, config):
         + ", ".join(f"{k} {total[k]:.0f} s" for k in kinds)
     )
     write("".join(f"{k:>8}" for k in kinds) + "  test")
-    top = sorted(rows.items(), key=lambda kv: -sum(kv[1].values()))[:15]
+    n_rows = int(os.environ.get("DIFFGZ_COMPILE_ROWS", "15"))  # how many tests to list
+    top = sorted(rows.items(), key=lambda kv: -sum(kv[1].values()))[:n_rows]
     for test, row in top:
         write("".join(f"{row.get(k, 0.0):8.1f}" for k in kinds) + f"  {test}")
 

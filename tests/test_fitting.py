@@ -477,34 +477,52 @@ def test_cli_wrong_fit_exits_3_and_multistart_finds_the_answer(tmp_path, course)
     )
 
 
-def test_jacobian_once_is_the_residuals_derivative():
-    """The least-squares solvers' residual (``solvers.jacobian_once``): the same values, and
-    forward-mode derivatives (jvp, linearize, jacfwd) those of the plain function, with its
-    data traced (as in a fit's compiled step)."""
+def test_given_jacobian_is_the_residuals_derivative_in_u():
+    """The least-squares solvers' residual (``solvers.given_jacobian``): r and J computed in
+    q at u_at (``uncertainty.value_and_jacobian``, as the problem's Jacobian program does)
+    give the value and the forward-mode derivatives (jvp, linearize, jacfwd) of the residual
+    in u, through elementwise bijectors and the step scale, under jit with the data traced
+    (as in a fit's compiled step). Anywhere but at u_at it is NaN."""
     import jax
     import jax.numpy as jnp
 
-    from fitting.solvers import jacobian_once
+    from fitting.solvers import given_jacobian
+    from fitting.uncertainty import value_and_jacobian
 
-    def residual(u, args):
-        a, b = args
-        return jnp.concatenate([jnp.sin(u * a), u[:1] * u[1:] - b, jnp.exp(u)])
+    def q_of_u(u):  # elementwise, as the bijectors are
+        return jnp.concatenate([jnp.exp(u[:1]), jax.nn.sigmoid(u[1:])])
 
-    wrapped = jacobian_once(residual)
-    u = jnp.array([0.3, -1.2, 2.0])
-    args = (jnp.array([1.5, 0.5, -2.0]), jnp.array([0.1, 0.2]))
-    du = jnp.array([0.7, -0.4, 1.1])
+    def dq_du(u):
+        return jax.jvp(q_of_u, (u,), (jnp.ones_like(u),))[1]
+
+    def residual(q, b):
+        return jnp.concatenate([jnp.sin(q * jnp.array([1.5, 0.5, -2.0])), q[:1] * q[1:] - b])
+
+    b, scale = jnp.array([0.1, 0.2]), jnp.array([2.0, 0.5, 1.0])
+    us, du = jnp.array([0.3, -1.2, 2.0]), jnp.array([0.7, -0.4, 1.1])
+
+    def residual_u(x):
+        return residual(q_of_u(x / scale), b)
+
+    wrapped = given_jacobian(dq_du)
 
     @jax.jit
-    def both(u, args, du):
-        return jax.jvp(lambda x: wrapped(x, args), (u,), (du,)), jax.jacfwd(wrapped)(u, args)
+    def both(us, b, scale, du):
+        r, J_q = value_and_jacobian(lambda q: residual(q, b), q_of_u(us / scale))
+        args = (b, scale, (r, J_q, us))
+        return (
+            jax.jvp(lambda x: wrapped(x, args), (us,), (du,)),
+            jax.jacfwd(wrapped)(us, args),
+            jax.vmap(jax.linearize(lambda x: wrapped(x, args), us)[1], out_axes=-1)(jnp.eye(3)),
+            wrapped(us + jnp.array([0.0, 1e-3, 0.0]), args),
+        )
 
-    (value, tangent), J = both(u, args, du)
-    want_value, want_tangent = jax.jvp(lambda x: residual(x, args), (u,), (du,))
-    want_J = jax.jacfwd(residual)(u, args)
-    assert J.shape == (8, 3)
+    (value, tangent), J, J_linear, elsewhere = both(us, b, scale, du)
+    want_value, want_tangent = jax.jvp(residual_u, (us,), (du,))
+    want_J = jax.jacfwd(residual_u)(us)
+    assert J.shape == (5, 3) and not np.allclose(want_J, jax.jacfwd(residual)(q_of_u(us), b))
     np.testing.assert_allclose(value, want_value, rtol=1e-6)
     np.testing.assert_allclose(tangent, want_tangent, rtol=1e-6, atol=1e-7)
     np.testing.assert_allclose(J, want_J, rtol=1e-6, atol=1e-7)
-    _, linear = jax.linearize(lambda x: wrapped(x, args), u)
-    np.testing.assert_allclose(jax.vmap(linear, out_axes=-1)(jnp.eye(3)), want_J, rtol=1e-6)
+    np.testing.assert_allclose(J_linear, want_J, rtol=1e-6, atol=1e-7)
+    assert np.all(np.isnan(np.asarray(elsewhere)))

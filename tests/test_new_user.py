@@ -122,9 +122,10 @@ def test_programs_are_read_back_without_tracing(tmp_path, monkeypatch):
 
 @pytest.mark.slow
 def test_a_fits_programs_are_read_back_without_tracing(tmp_path, monkeypatch):
-    """A second fit of the same problem (a second README fit) reads its solver steps and its
-    analysis back (``diffgz.programs.compiled``): nothing is traced, the fit is the same
-    iterate for iterate, and no program (not LM's, with its LAPACK calls) was left out."""
+    """A second fit of the same problem (a second README fit) reads its solver steps, its
+    Jacobian program (which LM's steps call) and its analysis back
+    (``diffgz.programs.compiled``): nothing is traced, the fit is the same iterate for
+    iterate, and no program (not LM's, with its LAPACK calls) was left out."""
     from diffgz import cache
     from diffgz.presets import default_scene
     from fitting.problem import Problem, build_problem, synthetic_target
@@ -144,7 +145,7 @@ def test_a_fits_programs_are_read_back_without_tracing(tmp_path, monkeypatch):
 
     first = fit()
     stored = {p.name.split("-")[1] for p in (tmp_path / "programs").glob("fit-*.jaxexport")}
-    assert stored == {"init", "step", "linearised"}, stored
+    assert stored == {"init", "step", "jacobian", "linearised"}, stored
     records = [json.loads(p.read_text()) for p in (tmp_path / "programs").glob("fit-*.json")]
     assert all("ffi_targets" in r for r in records), records  # none noted as not exportable
     n_traced = len(traced)
