@@ -6,7 +6,8 @@ z-buffer, timed side by side in one process (float32, 256 x 256).
 
 Rows: one render ("fwd") and the value and gradient of the MSE against a target rendered
 with Kd = 0.5, in Kd and Ks, through the full render ("grad"). diffgz runs each as one
-compiled program (hard and soft mode); the numpy z-buffer (``numpy_render``) lists the
+compiled program (hard and soft mode), with plain ``jax.jit`` and, in the rows marked +o,
+with ``jax.jit(..., compiler_options=diffgz.compiler_options())``; the numpy z-buffer (``numpy_render``) lists the
 (triangle, pixel) pairs of every bounding box, keeps the nearest per pixel with a lexsort,
 shades with Phong and, for "grad", adds the analytic gradient of the MSE in Kd and Ks (the
 image is linear in both where it is not clamped). Calls are interleaved, one of each per
@@ -15,6 +16,8 @@ round, and the table gives medians and speed-ups over numpy measured in the same
 
 from __future__ import annotations
 
+import functools
+
 import equinox as eqx
 import jax
 import jax.numpy as jnp
@@ -22,6 +25,7 @@ import numpy as np
 
 import diffgz
 from bench._common import machine, parse_repeats, timed_side_by_side
+from diffgz.host import compiler_options
 from diffgz.presets import sphere_scene
 from diffgz.pipeline import image_normals, screen_space
 
@@ -123,9 +127,12 @@ def diffgz_calls(scene, target):
 
         return jax.value_and_grad(loss, argnums=(0, 1))(s.material.kd, s.material.ks)
 
-    jit = jax.jit  # what a user writes; a scene is a pytree
+    # What a user writes (a scene is a pytree), and the same with diffgz's compiler options
+    # ("hard+o", "soft+o": ``diffgz.compiler_options``, the fitting's programs' options).
+    jits = {"": jax.jit, "+o": functools.partial(jax.jit, compiler_options=compiler_options())}
     return {
-        (mode, kind): (jit(lambda s, m=mode, f=f: f(s, m)), (scene,))
+        (mode + tag, kind): (jit(lambda s, m=mode, f=f: f(s, m)), (scene,))
+        for tag, jit in jits.items()
         for mode in ("hard", "soft")
         for kind, f in (("fwd", fwd), ("grad", value_and_grad))
     }
@@ -165,7 +172,7 @@ def main():
     for n_lat, n_lon in ((16, 32), (50, 100)):
         T, t, agree, grad_err = run(n_lat, n_lon, repeats)
         base = {kind: t[("numpy", kind)][1] for kind in ("fwd", "grad")}
-        for who in ("numpy", "hard", "soft"):
+        for who in ("numpy", "hard", "soft", "hard+o", "soft+o"):
             fwd, grad = t[(who, "fwd")], t[(who, "grad")]
             label = "numpy z-buffer" if who == "numpy" else f"diffgz {who}"
             compile_s = "" if who == "numpy" else f"{fwd[0]:.1f}/{grad[0]:.1f}"

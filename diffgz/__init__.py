@@ -16,6 +16,7 @@ _WHERE = {
     "display": "pipeline", "rasterize": "pipeline", "render": "pipeline", "shade": "pipeline",
     "Camera": "scene", "Lights": "scene", "Material": "scene", "Mesh": "scene", "Scene": "scene",
     "load_scene": "scene", "make_scene": "scene", "scene_from_dict": "scene",
+    "compiler_options": "host",
 }  # fmt: skip
 
 __all__ = ["DiffgzError", "GzError", "InputFileError", "SceneError", *_WHERE]

@@ -31,6 +31,7 @@ from pathlib import Path
 import jax
 
 from . import cache
+from .host import compiler_options
 
 _PACKAGE = Path(__file__).resolve().parent
 
@@ -64,7 +65,7 @@ def compiled(name: str, fn, *args, key=(), packages=()):
         return jax.tree_util.tree_leaves(fn(*jax.tree_util.tree_unflatten(treedef, leaves)))
 
     program = _program(name, flat, leaves, treedef, key, packages) or jax.jit(flat)
-    ready = program.lower(*leaves).compile()
+    ready = program.lower(*leaves).compile(compiler_options=compiler_options())
     return lambda *args: ready(*_strong(jax.tree_util.tree_leaves(args)))
 
 
