@@ -7,11 +7,12 @@ z-buffer, timed side by side in one process (float32, 256 x 256).
 Rows: one render ("fwd") and the value and gradient of the MSE against a target rendered
 with Kd = 0.5, in Kd and Ks, through the full render ("grad"). diffgz runs each as one
 compiled program (hard and soft mode), with plain ``jax.jit`` and, in the rows marked +o,
-with ``jax.jit(..., compiler_options=diffgz.compiler_options())``; the numpy z-buffer (``numpy_render``) lists the
-(triangle, pixel) pairs of every bounding box, keeps the nearest per pixel with a lexsort,
-shades with Phong and, for "grad", adds the analytic gradient of the MSE in Kd and Ks (the
-image is linear in both where it is not clamped). Calls are interleaved, one of each per
-round, and the table gives medians and speed-ups over numpy measured in the same run.
+with ``jax.jit(..., compiler_options=diffgz.compiler_options())``; the numpy z-buffer
+(``numpy_render``) lists the (triangle, pixel) pairs of every bounding box, keeps the
+nearest per pixel with a lexsort, shades with Phong and, for "grad", adds the analytic
+gradient of the MSE in Kd and Ks (the image is linear in both where it is not clamped).
+Calls are interleaved, one of each per round, and the table gives medians and speed-ups
+over numpy measured in the same run.
 """
 
 from __future__ import annotations

@@ -17,6 +17,7 @@ scene's value and costs nothing. The fields, their scene paths and ranges are on
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 import types
 
@@ -164,6 +165,13 @@ class ParamSpec:
     def q_of_u(self, u):
         parts = zip(self.fields, self._split(u).values())
         return jnp.concatenate([f.type.bijector.to_q(part) for f, part in parts])
+
+    @functools.partial(jax.jit, static_argnums=0)
+    def q_of_scaled_u(self, us, scale):
+        """``q_of_u(us / scale)`` as one compiled program, kept per spec and shapes (specs
+        are hashable): from Python, the bijectors' operations one at a time cost more than a
+        render, and a new jit per call would compile anew (``solve``'s steps, the polish)."""
+        return self.q_of_u(us / scale)
 
     def dq_du(self, u):
         """dq/du at u, one value a component (traceable): the bijectors act elementwise, so

@@ -317,7 +317,6 @@ def _pattern_search(problem, rmse, q, best, n, h, floor, evals, path, t0):
     """One search of ``polish_hard`` from q (hard rmse best, n renders so far; ``rmse``:
     ``hard_rmse_of``), along the soft Jacobian's singular directions at q; appends its moves
     to path. Returns (q, its hard rmse, the renders so far, the last step size)."""
-    import jax
     import jax.numpy as jnp
 
     spec = problem.spec
@@ -329,11 +328,10 @@ def _pattern_search(problem, rmse, q, best, n, h, floor, evals, path, t0):
     keep = S > 1e-6 * S[0]
     directions = Vt[keep] / S[keep, None]
 
-    # One compiled program: the bijectors' operations one at a time cost more than a render.
-    q_of_u = jax.jit(spec.q_of_u)
+    ones = jnp.ones(spec.size, dtype)
 
-    def q_of(u):
-        return np.asarray(q_of_u(jnp.asarray(u, dtype)), np.float64)
+    def q_of(u):  # (one compiled program, shared by every search: ``q_of_scaled_u``)
+        return np.asarray(spec.q_of_scaled_u(jnp.asarray(u, dtype), ones), np.float64)
 
     while h >= floor * best and n < evals:
         moved = False

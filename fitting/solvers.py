@@ -238,10 +238,9 @@ def solve(
         # r and J at the solver's next trial point, from the problem's Jacobian program
         # (``given_jacobian``): the steps' programs hold no renderer.
         jacobian_at = jacobian_program(problem)
-        q_of_us = jax.jit(lambda us, s: spec.q_of_u(us / s))
 
         def given_at(u_eval):
-            J, r = jacobian_at(q_of_us(u_eval, data[1]), problem.data)
+            J, r = jacobian_at(spec.q_of_scaled_u(u_eval, data[1]), problem.data)
             return r, J, u_eval
 
         m = sum(int(np.size(t)) for t in problem.data.targets)  # the residual's length
