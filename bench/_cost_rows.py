@@ -32,10 +32,10 @@ def cost_scene(scene_file: str, size: int, package=diffgz):
 
 
 def cost_rows(scene, soft: dict, package=diffgz) -> list:
-    """[(label, fn, args)]: hard and soft render(), with and without Ks, the soft render's
-    gradients, and re-shading fixed hard and soft rasters listed by ``diffgz.compact``.
-    soft: rasterize's sigma, gamma and K; package: the diffgz to run (``bench.before_after``
-    imports an earlier one under another name)."""
+    """[(label, fn, args)]: hard and soft render(), with and without Ks, their gradients (in
+    the shading inputs and in the vertices), and re-shading fixed hard and soft rasters
+    listed by ``diffgz.compact``. soft: rasterize's sigma, gamma and K; package: the diffgz
+    to run (``bench.before_after`` imports an earlier one under another name)."""
     diffgz = package
     m = scene.material
     # material() leaves an all-zero Ks out (ks = None): the scene pays nothing for it.
@@ -48,14 +48,20 @@ def cost_rows(scene, soft: dict, package=diffgz) -> list:
     def soft_render(s):
         return diffgz.render(s, "soft", **soft)
 
-    def soft_grad_shading(s):
-        loss = lambda p: jnp.sum(soft_render(with_shading(s, p)) ** 2)  # noqa: E731
-        return eqx.filter_grad(loss)(shading_leaves(s))
+    def grad_shading(render):
+        def grad(s):
+            loss = lambda p: jnp.sum(render(with_shading(s, p)) ** 2)  # noqa: E731
+            return eqx.filter_grad(loss)(shading_leaves(s))
 
-    def soft_grad_vertices(s):
-        moved = lambda v: eqx.tree_at(lambda q: q.mesh.positions, s, v)  # noqa: E731
-        loss = lambda v: jnp.sum(soft_render(moved(v)) ** 2)  # noqa: E731
-        return jax.grad(loss)(s.mesh.positions)
+        return grad
+
+    def grad_vertices(render):
+        def grad(s):
+            moved = lambda v: eqx.tree_at(lambda q: q.mesh.positions, s, v)  # noqa: E731
+            loss = lambda v: jnp.sum(render(moved(v)) ** 2)  # noqa: E731
+            return jax.grad(loss)(s.mesh.positions)
+
+        return grad
 
     def reshade(f, s):
         return diffgz.shade(f, s)
@@ -71,8 +77,10 @@ def cost_rows(scene, soft: dict, package=diffgz) -> list:
         ("hard render(), no Ks", hard_render, (no_spec,)),
         ("soft render()", soft_render, (scene,)),
         ("soft render(), no Ks", soft_render, (no_spec,)),
-        ("soft render + grad(material, lights)", soft_grad_shading, (scene,)),
-        ("soft render + grad(vertices)", soft_grad_vertices, (scene,)),
+        ("hard render + grad(material, lights)", grad_shading(hard_render), (scene,)),
+        ("hard render + grad(vertices)", grad_vertices(hard_render), (scene,)),
+        ("soft render + grad(material, lights)", grad_shading(soft_render), (scene,)),
+        ("soft render + grad(vertices)", grad_vertices(soft_render), (scene,)),
         ("re-shade fixed hard raster", reshade, (hard_frags, scene)),
         ("re-shade fixed hard raster + grad", reshade_grad, (hard_frags, scene)),
         ("re-shade fixed soft raster", reshade, (soft_frags, scene)),

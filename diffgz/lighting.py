@@ -9,6 +9,7 @@ re-normalised) and R = 2 (N.L) N - L (not normalised), R.E clamped to [0, 1].
 from __future__ import annotations
 
 import jax.numpy as jnp
+from jax.ad_checkpoint import checkpoint_name
 from jaxtyping import Array, Float
 
 from .safe import (
@@ -20,6 +21,11 @@ from .safe import (
 )
 
 EYE = (0.0, 0.0, -1.0)
+
+
+# The name of the per-light terms (``jax.ad_checkpoint.checkpoint_name``): the one value of
+# shading that a gradient keeps where the shading is rematerialised (``pipeline.shade``).
+LIGHT_TERMS = "diffgz_light_terms"
 
 
 def lighting(
@@ -80,6 +86,7 @@ def lighting(
         # Per-light terms once into memory: the three channels below would each redo them.
         # The predicate tests N's first value (``materialized``'s key): in memory already.
         terms = materialized(jnp.stack(diffuse + specular, axis=-1), key=Nx)
+        terms = checkpoint_name(terms, LIGHT_TERMS)
         n = len(diffuse)
         diffuse = [terms[..., l] for l in range(n)]
         specular = [terms[..., n + l] for l in range(len(specular))]

@@ -18,6 +18,7 @@ from .compose import compose
 from .images import background_color, ctoi
 from .errors import DiffgzError
 from .interpolate import interpolate, interpolate_channels, per_triangle
+from .raster.fragments import LISTED_ROWS
 from .raster import (
     DEFAULT_TILE,
     Fragments,
@@ -30,7 +31,7 @@ from .raster import (
 from .defaults import DEFAULT_GAMMA, DEFAULT_K, DEFAULT_SIGMA, MODES
 from .scene import Scene
 from .safe import materialized
-from .lighting import renormalize, shade_vertices
+from .lighting import LIGHT_TERMS, renormalize, shade_vertices
 from .transform import compose_stacks, normals_to_image, to_screen
 from .memory import keep_freed_memory
 
@@ -167,7 +168,10 @@ def shade(fragments: Fragments, scene: Scene) -> jax.Array:
     Shading costs what is on screen: dense Gouraud and Phong fragments are shaded as the
     rows of the pixels drawn (soft: the slots occupied), listed at one of a few static
     sizes (``LISTED_SIZES``) chosen at run time by ``lax.switch``, from ``LISTED_FROM``
-    pixels up; the image is the same to rounding (float32: 1e-7).
+    pixels up; the image is the same to rounding (float32: 1e-7). Differentiated, the
+    branches for soft fragments are rematerialised (``jax.checkpoint``), keeping only their
+    per-light terms (``lighting.LIGHT_TERMS``): every value a branch keeps for the backward
+    pass is an output of the switch, filled with zeros by the branches not taken.
     """
     if fragments.listed or scene.interp == "flat":
         return _shade(fragments, scene)
@@ -176,6 +180,13 @@ def shade(fragments: Fragments, scene: Scene) -> jax.Array:
         return _shade(fragments, scene)
     sizes = [padded_size(f * H * W) for f in LISTED_SIZES if f * H * W < H * W * K]
     branches = [functools.partial(_shade_rows, size=r) for r in sizes] + [_shade]
+    if fragments.sign_width is not None:
+        # Soft: rematerialised. Kept whole, the residuals (about 350) were written as zeros
+        # by every branch but the one taken: 40% of a 256 x 256 geometry gradient. The light
+        # terms are kept, so that a material gradient recomputes nothing. Hard fragments
+        # (K = 1) keep fewer; rematerialised, their gradients took 15 to 30% longer.
+        policy = jax.checkpoint_policies.save_only_these_names(LIGHT_TERMS, LISTED_ROWS)
+        branches = [jax.checkpoint(b, policy=policy) for b in branches]
     level = sum((count_rows(fragments) > r).astype(jnp.int32) for r in sizes)
     return jax.lax.switch(level, branches, fragments, scene)
 

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import functools
+
 import equinox as eqx
 import jax
 import jax.numpy as jnp
@@ -238,3 +240,68 @@ def test_listed_shading_at_every_size_is_dense_shading(monkeypatch):
     listed = render_module.LISTED_SIZES
     for mode, n in (("hard", sum(f < 1 for f in listed)), ("soft", len(listed))):
         assert {level for m, level in levels if m == mode} == set(range(n + 1)), mode
+
+
+@pytest.mark.slow
+def test_listed_shading_gradients_carry_no_other_branchs_residuals(monkeypatch):
+    """Reverse and forward mode through the listed shading's lax.switch give the dense
+    shading's derivatives at every level, and the gradient's forward pass keeps only the
+    switch's inputs and each branch's per-light terms (``lighting.LIGHT_TERMS``): every
+    residual of a branch is an output of the switch, which the other branches fill with
+    zeros, so that with all of them kept a 256 x 256 soft geometry gradient spent 40% of its
+    time writing zeros (369 outputs, against 22)."""
+    import importlib
+
+    from diffgz.presets import sphere_scene
+    from diffgz.raster import count_rows
+
+    render_module = importlib.import_module("diffgz.pipeline")
+    monkeypatch.setattr(render_module, "LISTED_FROM", 0)
+    jax.clear_caches()
+    near = sphere_scene(8, 16, width=32, height=32)
+    far = eqx.tree_at(lambda s: s.camera.position, near, jnp.array([0.0, 0.0, 40.0]))
+    weights = jnp.linspace(0.5, 1.5, 32 * 32 * 3).reshape(32, 32, 3)
+
+    def loss(shade, bary, kd, frags, scene):
+        frags = eqx.tree_at(lambda f: f.bary, frags, bary)
+        scene = eqx.tree_at(lambda s: s.material.kd, scene, kd)
+        return jnp.sum(weights * shade(frags, scene))
+
+    levels = set()
+    for scene in (far, near):
+        frags = diffgz.rasterize(scene, "soft")
+        rows = int(count_rows(frags)) / (32 * 32)
+        levels.add(sum(rows > f for f in render_module.LISTED_SIZES))
+        args = (frags.bary, scene.material.kd, frags, scene)
+        listed = jax.grad(loss, argnums=(1, 2))(diffgz.shade, *args)
+        dense = jax.grad(loss, argnums=(1, 2))(render_module._shade, *args)
+        for a, b in zip(listed, dense):
+            np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-4, atol=1e-5)
+        tangents = (jnp.ones_like(frags.bary), jnp.ones(3))
+        slopes = [
+            jax.jvp(functools.partial(loss, shade, frags=frags, scene=scene), args[:2], tangents)[1]
+            for shade in (diffgz.shade, render_module._shade)
+        ]
+        np.testing.assert_allclose(*slopes, rtol=1e-5)
+        jaxpr = jax.make_jaxpr(jax.grad(loss, argnums=(1, 2)), static_argnums=0)(
+            diffgz.shade, *args
+        )
+        switches = [e for e in _equations(jaxpr.jaxpr) if e.primitive.name == "cond"]
+        switches = [e for e in switches if len(e.params["branches"]) == 3]
+        n_inputs = len(jax.tree_util.tree_leaves((frags, scene)))
+        # The image, the inputs the rematerialised branches recompute from, and one array
+        # of light terms per branch (in the other branches, zeros).
+        assert max(len(e.outvars) for e in switches) <= 1 + n_inputs + 3
+    jax.clear_caches()
+    assert levels == {0, 1}  # the first two levels; the dense one is test_listed_shading's
+
+
+def _equations(jaxpr):
+    """Every equation of a jaxpr and of the jaxprs inside it."""
+    for e in jaxpr.eqns:
+        yield e
+        for p in e.params.values():
+            for sub in p if isinstance(p, (tuple, list)) else [p]:
+                inner = getattr(sub, "jaxpr", sub)
+                if hasattr(inner, "eqns"):
+                    yield from _equations(inner)

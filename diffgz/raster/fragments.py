@@ -11,6 +11,7 @@ from __future__ import annotations
 import equinox as eqx
 import jax
 import jax.numpy as jnp
+from jax.ad_checkpoint import checkpoint_name
 from jaxtyping import Array, Float, Int
 
 from . import kernel
@@ -161,13 +162,18 @@ def _compact(fragments: Fragments, size: int) -> Fragments:
     return eqx.error_if(list_rows(fragments, size), too_many, message)
 
 
+# The name of the rows that ``list_rows`` lists (``jax.ad_checkpoint.checkpoint_name``): kept by
+# a gradient where the shading is rematerialised (``pipeline.shade``).
+LISTED_ROWS = "diffgz_listed_rows"
+
+
 def list_rows(fragments: Fragments, size: int) -> Fragments:
     """``compact``'s rows at a static size, unchecked: rows past ``size`` are left out (the
     caller knows that there are at most ``size``: ``count_rows``)."""
     H, W, K = fragments.tri.shape
     used = _rows_used(fragments)
     n_rows = used.shape[0]  # H * W pixels, or H * W * K slots
-    index = kernel.nonzero(used, size, n_rows)
+    index = checkpoint_name(kernel.nonzero(used, size, n_rows), LISTED_ROWS)
 
     def take(a, fill):
         per_row = a.reshape(n_rows, 1, *a.shape[3:]) if K > 1 else a.reshape(n_rows, *a.shape[2:])
