@@ -244,12 +244,12 @@ def test_listed_shading_at_every_size_is_dense_shading(monkeypatch):
 
 @pytest.mark.slow
 def test_listed_shading_gradients_carry_no_other_branchs_residuals(monkeypatch):
-    """Reverse and forward mode through the listed shading's lax.switch give the dense
-    shading's derivatives at every level, and the gradient's forward pass keeps only the
-    switch's inputs and each branch's per-light terms (``lighting.LIGHT_TERMS``): every
-    residual of a branch is an output of the switch, which the other branches fill with
-    zeros, so that with all of them kept a 256 x 256 soft geometry gradient spent 40% of its
-    time writing zeros (369 outputs, against 22)."""
+    """Reverse mode through the listed shading's lax.switch gives the dense shading's
+    gradient at both listed levels, forward mode agrees with it, and the gradient's forward
+    pass keeps only the switch's inputs and each branch's listed rows and per-light terms
+    (``raster.fragments.LISTED_ROWS``, ``lighting.LIGHT_TERMS``): every value a branch keeps
+    is an output of the switch, which the other branches fill with zeros. Keeping them all,
+    a 256 x 256 soft geometry gradient spent 40% of its time writing zeros (537 outputs)."""
     import importlib
 
     from diffgz.presets import sphere_scene
@@ -267,33 +267,35 @@ def test_listed_shading_gradients_carry_no_other_branchs_residuals(monkeypatch):
         scene = eqx.tree_at(lambda s: s.material.kd, scene, kd)
         return jnp.sum(weights * shade(frags, scene))
 
+    def gradient(shade, frags, scene):
+        return jax.grad(loss, argnums=(1, 2))(shade, frags.bary, scene.material.kd, frags, scene)
+
+    @jax.jit
+    def slope(frags, scene, tangents):
+        at = functools.partial(loss, diffgz.shade, frags=frags, scene=scene)
+        return jax.jvp(at, (frags.bary, scene.material.kd), tangents)[1]
+
     levels = set()
     for scene in (far, near):
         frags = diffgz.rasterize(scene, "soft")
         rows = int(count_rows(frags)) / (32 * 32)
         levels.add(sum(rows > f for f in render_module.LISTED_SIZES))
-        args = (frags.bary, scene.material.kd, frags, scene)
-        listed = jax.grad(loss, argnums=(1, 2))(diffgz.shade, *args)
-        dense = jax.grad(loss, argnums=(1, 2))(render_module._shade, *args)
+        listed = jax.jit(gradient, static_argnums=0)(diffgz.shade, frags, scene)
+        dense = jax.jit(gradient, static_argnums=0)(render_module._shade, frags, scene)
         for a, b in zip(listed, dense):
             np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-4, atol=1e-5)
-        tangents = (jnp.ones_like(frags.bary), jnp.ones(3))
-        slopes = [
-            jax.jvp(functools.partial(loss, shade, frags=frags, scene=scene), args[:2], tangents)[1]
-            for shade in (diffgz.shade, render_module._shade)
-        ]
-        np.testing.assert_allclose(*slopes, rtol=1e-5)
-        jaxpr = jax.make_jaxpr(jax.grad(loss, argnums=(1, 2)), static_argnums=0)(
-            diffgz.shade, *args
-        )
+        tangents = (jnp.linspace(-1, 1, frags.bary.size).reshape(frags.bary.shape), jnp.ones(3))
+        along = sum(jnp.sum(g * t) for g, t in zip(listed, tangents))
+        np.testing.assert_allclose(slope(frags, scene, tangents), along, rtol=1e-4)
+        jaxpr = jax.make_jaxpr(gradient, static_argnums=0)(diffgz.shade, frags, scene)
         switches = [e for e in _equations(jaxpr.jaxpr) if e.primitive.name == "cond"]
         switches = [e for e in switches if len(e.params["branches"]) == 3]
         n_inputs = len(jax.tree_util.tree_leaves((frags, scene)))
-        # The image, the inputs the rematerialised branches recompute from, and one array
-        # of light terms per branch (in the other branches, zeros).
-        assert max(len(e.outvars) for e in switches) <= 1 + n_inputs + 3
+        # The image, the inputs that the branches are recomputed from, and each branch's
+        # listed rows and light terms (zeros in the other branches): 2 x 2 arrays.
+        assert max(len(e.outvars) for e in switches) <= 1 + n_inputs + 4
     jax.clear_caches()
-    assert levels == {0, 1}  # the first two levels; the dense one is test_listed_shading's
+    assert levels == {0, 1}  # the listed levels; the dense one is test_listed_shading's
 
 
 def _equations(jaxpr):
