@@ -23,8 +23,8 @@ from .safe import (
 EYE = (0.0, 0.0, -1.0)
 
 
-# The name of the per-light terms (``jax.ad_checkpoint.checkpoint_name``): the one value of
-# shading that a gradient keeps where the shading is rematerialised (``pipeline.shade``).
+# The name of the per-light terms (``jax.ad_checkpoint.checkpoint_name``): what a gradient
+# keeps of the shading where it is rematerialised (``pipeline.shade``), with the listed rows.
 LIGHT_TERMS = "diffgz_light_terms"
 
 

@@ -170,8 +170,9 @@ def shade(fragments: Fragments, scene: Scene) -> jax.Array:
     sizes (``LISTED_SIZES``) chosen at run time by ``lax.switch``, from ``LISTED_FROM``
     pixels up; the image is the same to rounding (float32: 1e-7). Differentiated, the
     branches for soft fragments are rematerialised (``jax.checkpoint``), keeping only their
-    per-light terms (``lighting.LIGHT_TERMS``): every value a branch keeps for the backward
-    pass is an output of the switch, filled with zeros by the branches not taken.
+    listed rows and per-light terms (``raster.fragments.LISTED_ROWS``,
+    ``lighting.LIGHT_TERMS``): every value a branch keeps for the backward pass is an output
+    of the switch, filled with zeros by the branches not taken.
     """
     if fragments.listed or scene.interp == "flat":
         return _shade(fragments, scene)
@@ -182,9 +183,9 @@ def shade(fragments: Fragments, scene: Scene) -> jax.Array:
     branches = [functools.partial(_shade_rows, size=r) for r in sizes] + [_shade]
     if fragments.sign_width is not None:
         # Soft: rematerialised. Kept whole, the residuals (about 350) were written as zeros
-        # by every branch but the one taken: 40% of a 256 x 256 geometry gradient. The light
-        # terms are kept, so that a material gradient recomputes nothing. Hard fragments
-        # (K = 1) keep fewer; rematerialised, their gradients took 15 to 30% longer.
+        # by every branch but the one taken: 40% of a 256 x 256 geometry gradient. The rows
+        # and light terms are kept, so that a material gradient recomputes nothing. Hard ones
+        # (K = 1) keep fewer; rematerialised, their gradients took 6 to 30% longer.
         policy = jax.checkpoint_policies.save_only_these_names(LIGHT_TERMS, LISTED_ROWS)
         branches = [jax.checkpoint(b, policy=policy) for b in branches]
     level = sum((count_rows(fragments) > r).astype(jnp.int32) for r in sizes)
