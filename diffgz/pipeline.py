@@ -18,9 +18,9 @@ from .compose import compose
 from .images import background_color, ctoi
 from .errors import DiffgzError
 from .interpolate import interpolate, interpolate_channels, per_triangle
-from .raster.fragments import LISTED_ROWS
 from .raster import (
     DEFAULT_TILE,
+    LISTED_ROWS,
     Fragments,
     count_rows,
     padded_size,

@@ -25,6 +25,7 @@ from .binning import (
 )
 from .fragments import (
     LAYOUTS,
+    LISTED_ROWS,
     Fragments,
     compact,
     count_rows,
@@ -38,8 +39,8 @@ from .topk import select_top
 
 __all__ = [
     "DEFAULT_TILE", "MAX_CHUNK", "MAX_PAIRS", "Bins", "bin_triangles", "chunk_size", "count_pairs",
-    "padded_size", "LAYOUTS", "Fragments", "compact", "count_rows", "list_rows", "no_fragments",
-    "rows_structure",
+    "padded_size", "LAYOUTS", "LISTED_ROWS", "Fragments", "compact", "count_rows", "list_rows",
+    "no_fragments", "rows_structure",
     "barycentrics", "rasterize_hard", "SoftSelection", "rasterize_soft", "select_soft",
     "soft_fragments", "select_top",
 ]  # fmt: skip
