@@ -29,19 +29,23 @@ def compose(
         # Channel by channel: the weight's gradient is then a sum of three products, not a
         # reduction over a trailing axis of 3 (slow on the CPU).
         w = fragments.weight
-        delta = jnp.stack([w * (colors[..., c] - background[c]) for c in range(3)], axis=-1)
+        # jnp.unstack, not colors[..., c]: its gradient is one stack, not three padded copies.
+        delta = jnp.stack(
+            [w * (a - background[c]) for c, a in enumerate(jnp.unstack(colors, axis=-1))], axis=-1
+        )
         image = jnp.broadcast_to(background, (H * W, 3)).astype(delta.dtype)
         return image.at[fragments.pixel].add(delta[:, 0, :], mode="drop").reshape(H, W, 3)
     # The K terms added in order: a reduction's rounding would depend on how XLA fuses it
     # (under grad, differently), and the image must not. Written out up to UNROLLED_UP_TO
-    # terms; beyond, a loop, whose gradient holds one (H, W, K) accumulator (written out,
-    # each slice's gradient is padded to the full (H, W, K, 3): K^2 memory).
+    # terms, the K fragments taken apart by jnp.unstack (whose gradient stacks the K
+    # cotangents; indexing w[..., k] would pad each to the full (H, W, K) and sum them);
+    # beyond, a loop, whose gradient holds one (H, W, K) accumulator (compile time).
     w = fragments.weight
     K = w.shape[-1]
     pixels = fragments.background[..., None] * background
     if K <= UNROLLED_UP_TO:
-        for k in range(K):
-            pixels = pixels + w[..., k, None] * colors[..., k, :]
+        for w_k, colors_k in zip(jnp.unstack(w, axis=-1), jnp.unstack(colors, axis=-2)):
+            pixels = pixels + w_k[..., None] * colors_k
     else:
         w_first, colors_first = jnp.moveaxis(w, -1, 0), jnp.moveaxis(colors, -2, 0)  # (K, ...)
         pixels = jax.lax.fori_loop(

@@ -29,11 +29,14 @@ def interpolate_channels(attributes: Float[Array, "t 3 c"], fragments: Fragments
     # One row of the three vertices' values per fragment (a gather whose gradient is one
     # scatter of rows), then each channel on its own.
     rows = materialized(attributes).reshape(T, 3 * C)[jnp.minimum(fragments.tri, T - 1)]
-    b1, b2 = fragments.bary[..., 1], fragments.bary[..., 2]
+    # Columns by jnp.unstack, not by indexing: the gradient of a[..., i] for each i is a
+    # zero-padded copy of the whole array per column, summed; unstack's is one stack.
+    _, b1, b2 = jnp.unstack(fragments.bary, axis=-1)
     drawn = fragments.tri < T
+    columns = jnp.unstack(rows, axis=-1)
     channels = []
     for c in range(C):
-        a0, a1, a2 = rows[..., c], rows[..., C + c], rows[..., 2 * C + c]
+        a0, a1, a2 = columns[c], columns[C + c], columns[2 * C + c]
         # a0 + b1 (a1 - a0) + b2 (a2 - a0): the same plane (the b_k sum to 1), rounded more
         # kindly than sum_k b_k a_k.
         channels.append(jnp.where(drawn, a0 + (b1 * (a1 - a0) + b2 * (a2 - a0)), 0))

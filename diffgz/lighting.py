@@ -59,7 +59,8 @@ def lighting(
     """
     # The components' gradients once into memory: XLA would redo this function's backward
     # pass in each of them (safe.materialized_gradient).
-    Nx, Ny, Nz = materialized_gradient([N[..., 0], N[..., 1], N[..., 2]])
+    # The components by jnp.unstack, whose gradient is one stack (``interpolate_channels``).
+    Nx, Ny, Nz = materialized_gradient(jnp.unstack(N, axis=-1))
     NE = -Nz  # N.E with E = (0, 0, -1)
     # One light at a time, summed in order as the course's loop does (L is static, at most
     # 10), and one colour channel at a time: written out rather than as contractions or
@@ -88,8 +89,8 @@ def lighting(
         terms = materialized(jnp.stack(diffuse + specular, axis=-1), key=Nx)
         terms = checkpoint_name(terms, LIGHT_TERMS)
         n = len(diffuse)
-        diffuse = [terms[..., l] for l in range(n)]
-        specular = [terms[..., n + l] for l in range(len(specular))]
+        terms = jnp.unstack(terms, axis=-1)
+        diffuse, specular = terms[:n], terms[n:]
     channels = []
     for c in range(3):
         C = jnp.zeros_like(Nx)

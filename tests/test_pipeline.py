@@ -307,3 +307,26 @@ def _equations(jaxpr):
                 inner = getattr(sub, "jaxpr", sub)
                 if hasattr(inner, "eqns"):
                     yield from _equations(inner)
+
+
+@pytest.mark.parametrize("mode, K", [("hard", 1), ("soft", 4), ("soft", 8)])
+def test_gradients_pad_no_image_sized_array(mode, K):
+    """A geometry gradient takes the candidates, colour channels, light terms and vertex
+    columns apart with jnp.unstack and jnp.split, whose transposes stack or concatenate
+    the cotangents. Indexing one slice at a time (a[k], a[..., c]) transposes to a copy of
+    the whole array per slice, zero-padded, and a sum of them all: K (K - 1) of them in the
+    pairwise depth test alone. At 96 x 96, K = 8, those sums took 21 of a camera gradient's
+    52 ms. Traced only (nothing compiles): no pad in the gradient may produce an array with
+    the image's (H, W) in its shape."""
+    H, W = 12, 20
+    scene = default_scene(W, H)
+
+    def loss(positions):
+        moved = eqx.tree_at(lambda s: s.mesh.positions, scene, positions)
+        image = diffgz.render(moved, mode, **({"K": K} if mode == "soft" else {}))
+        return jnp.sum(image * jnp.linspace(0.5, 1.5, image.size).reshape(image.shape))
+
+    jaxpr = jax.make_jaxpr(jax.grad(loss))(scene.mesh.positions)
+    pads = [e.outvars[0].aval.shape for e in _equations(jaxpr.jaxpr) if e.primitive.name == "pad"]
+    image_sized = [s for s in pads if any(s[i : i + 2] == (H, W) for i in range(len(s) - 1))]
+    assert pads and not image_sized, image_sized

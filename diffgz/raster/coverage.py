@@ -285,6 +285,9 @@ def _occlusion_unrolled(D, z_prime, gamma):
     """occlusion (K, ...) as K (K - 1) / 2 sigmoids written out, each pair once: compiles
     in time K^2, and runs fastest (XLA fuses it into one loop over the pixels)."""
     K = D.shape[0]
+    # The candidates by jnp.unstack, not D[j]: indexing's gradient is a zero-padded copy of
+    # all K per use (K^2 of them here), unstack's one stack.
+    D, z_prime = jnp.unstack(D), jnp.unstack(z_prime)
     occlusion = [jnp.zeros_like(D[0]) for _ in range(K)]
     for j in range(K):
         for k in range(j + 1, K):
@@ -366,5 +369,6 @@ def _sum_over_candidates(a):
     pairwise terms are), a reduction beyond: a long chain of adds fused into one XLA loop
     compiles in time far above linear in K."""
     if a.shape[0] <= UNROLLED_UP_TO:
-        return sum((a[k] for k in range(1, a.shape[0])), a[0])
+        first, *rest = jnp.unstack(a)  # not a[k]: see _occlusion_unrolled
+        return sum(rest, first)
     return jnp.sum(a, axis=0)

@@ -119,15 +119,16 @@ def barycentrics(screen, tri, width: int, height: int):
     T = screen.shape[0]
     t = jnp.minimum(tri, T - 1)
     V = screen[t]  # (H, W, 3, 3)
-    x, y = V[..., 0], V[..., 1]
+    # Coordinates and vertices by jnp.unstack, whose gradient is one stack (indexing's: a
+    # zero-padded copy of the whole array per use, summed).
+    x, y, _ = jnp.unstack(V, axis=-1)
+    (x0, x1, x2), (y0, y1, y2) = jnp.unstack(x, axis=-1), jnp.unstack(y, axis=-1)
     py, px = jnp.meshgrid(
         jnp.arange(height, dtype=screen.dtype), jnp.arange(width, dtype=screen.dtype), indexing="ij"
     )
     xa, ya = x[..., EDGE_START], y[..., EDGE_START]
     xb, yb = x[..., EDGE_END], y[..., EDGE_END]
     E = (xb - xa) * (py[..., None] - ya) - (yb - ya) * (px[..., None] - xa)
-    area2 = (x[..., 1] - x[..., 0]) * (y[..., 2] - y[..., 0]) - (x[..., 2] - x[..., 0]) * (
-        y[..., 1] - y[..., 0]
-    )
+    area2 = (x1 - x0) * (y2 - y0) - (x2 - x0) * (y1 - y0)
     ok = (tri < T) & (area2 != 0)
     return jnp.where(ok[..., None], E / jnp.where(ok, area2, 1)[..., None], 0)

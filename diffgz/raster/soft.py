@@ -136,8 +136,14 @@ def soft_fragments(screen, selection: SoftSelection, sigma, gamma) -> Fragments:
     # Materialised: aggregate reads each candidate's terms in every pair it forms, and z'
     # must be computed once (``coverage.aggregate``).
     d, z, z_prime = materialized((d, z, coverage.inverse_depth(z, near, far)))
-    key_next = jnp.where(valid[K], coverage.selection_key(d[K], z_prime[K], sigma), 0)
-    d, z, z_prime, valid, bary = d[:K], z[:K], z_prime[:K], valid[:K], tuple(b[:K] for b in bary)
+
+    def split(a):  # the K kept and the runner-up: jnp.split, whose gradient is one concatenation
+        kept, runner_up = jnp.split(a, [K])  # (slicing's would be a zero-padded copy per slice)
+        return kept, runner_up[0]
+
+    (d, d_next), (z_prime, z_next), (valid, valid_next) = split(d), split(z_prime), split(valid)
+    key_next = jnp.where(valid_next, coverage.selection_key(d_next, z_next, sigma), 0)
+    z, bary = split(z)[0], tuple(split(b)[0] for b in bary)
     # The coverage and keys into memory: the fade amplifies the keys' rounding (by up to
     # 1.5 / FADE, or 1.5 / (DEPTH_FADE gamma) between full layers), which should not depend
     # on how XLA fuses the rest of the program.
