@@ -86,11 +86,11 @@ def lighting(
     if diffuse:
         # Per-light terms once into memory: the three channels below would each redo them.
         # The predicate tests N's first value (``materialized``'s key): in memory already.
-        terms = materialized(jnp.stack(diffuse + specular, axis=-1), key=Nx)
-        terms = checkpoint_name(terms, LIGHT_TERMS)
-        n = len(diffuse)
-        terms = jnp.unstack(terms, axis=-1)
-        diffuse, specular = terms[:n], terms[n:]
+        # Each term an array of its own (not stacked on a trailing axis: its reads, and its
+        # gradient's writes, would be strided).
+        terms = materialized(diffuse + specular, key=Nx)
+        terms = [checkpoint_name(t, LIGHT_TERMS) for t in terms]
+        diffuse, specular = terms[: len(diffuse)], terms[len(diffuse) :]
     channels = []
     for c in range(3):
         C = jnp.zeros_like(Nx)

@@ -291,9 +291,11 @@ def test_listed_shading_gradients_carry_no_other_branchs_residuals(monkeypatch):
         switches = [e for e in _equations(jaxpr.jaxpr) if e.primitive.name == "cond"]
         switches = [e for e in switches if len(e.params["branches"]) == 3]
         n_inputs = len(jax.tree_util.tree_leaves((frags, scene)))
-        # The image, the inputs that the branches are recomputed from, and each branch's
-        # listed rows and light terms (zeros in the other branches): 2 x 2 arrays.
-        assert max(len(e.outvars) for e in switches) <= 1 + n_inputs + 4
+        n_terms = 2 * scene.lights.direction.shape[0]  # diffuse and specular, one a light
+        # The image, the inputs that the branches are recomputed from, and what the branches
+        # keep (zeros in the others): the listed rows of both listed levels, and each of the
+        # three branches' light terms, an array a term.
+        assert max(len(e.outvars) for e in switches) <= 1 + n_inputs + 2 + 3 * n_terms
     jax.clear_caches()
     assert levels == {0, 1}  # the listed levels; the dense one is test_listed_shading's
 
