@@ -12,7 +12,7 @@ import jax.numpy as jnp
 from jaxtyping import Array, Float
 
 from .raster.fragments import Fragments
-from .safe import materialized
+from .safe import materialized, materialized_gradient
 
 
 def interpolate(attributes: Float[Array, "t 3 c"], fragments: Fragments) -> Float[Array, "h w k c"]:
@@ -40,7 +40,9 @@ def interpolate_channels(attributes: Float[Array, "t 3 c"], fragments: Fragments
         # a0 + b1 (a1 - a0) + b2 (a2 - a0): the same plane (the b_k sum to 1), rounded more
         # kindly than sum_k b_k a_k.
         channels.append(jnp.where(drawn, a0 + (b1 * (a1 - a0) + b2 * (a2 - a0)), 0))
-    return channels
+    # Each channel's cotangent once into memory: the 3 C columns' gradients read them, and
+    # XLA would redo the backward pass of what follows (renormalising, shading) in each.
+    return materialized_gradient(channels)
 
 
 def per_triangle(values: Float[Array, "t c"], fragments: Fragments) -> Float[Array, "h w k c"]:
