@@ -88,8 +88,7 @@ def lighting(
         # The predicate tests N's first value (``materialized``'s key): in memory already.
         # Each term an array of its own (not stacked on a trailing axis: its reads, and its
         # gradient's writes, would be strided).
-        terms = materialized(diffuse + specular, key=Nx)
-        terms = [checkpoint_name(t, LIGHT_TERMS) for t in terms]
+        terms = checkpoint_name(materialized(diffuse + specular, key=Nx), LIGHT_TERMS)
         diffuse, specular = terms[: len(diffuse)], terms[len(diffuse) :]
     channels = []
     for c in range(3):
