@@ -29,7 +29,7 @@ def compose(
         # Channel by channel: the weight's gradient is then a sum of three products, not a
         # reduction over a trailing axis of 3 (slow on the CPU).
         w = fragments.weight
-        # jnp.unstack, not colors[..., c]: its gradient is one stack, not three padded copies.
+        # jnp.unstack, not colors[..., c] (``interpolate.interpolate_channels``).
         delta = jnp.stack(
             [w * (a - background[c]) for c, a in enumerate(jnp.unstack(colors, axis=-1))], axis=-1
         )
@@ -37,9 +37,8 @@ def compose(
         return image.at[fragments.pixel].add(delta[:, 0, :], mode="drop").reshape(H, W, 3)
     # The K terms added in order: a reduction's rounding would depend on how XLA fuses it
     # (under grad, differently), and the image must not. Written out up to UNROLLED_UP_TO
-    # terms, the K fragments taken apart by jnp.unstack (whose gradient stacks the K
-    # cotangents; indexing w[..., k] would pad each to the full (H, W, K) and sum them);
-    # beyond, a loop, whose gradient holds one (H, W, K) accumulator (compile time).
+    # terms, the K fragments taken apart by jnp.unstack (``interpolate.interpolate_channels``);
+    # beyond, a loop (compile time), whose gradient holds one (H, W, K) accumulator.
     w = fragments.weight
     K = w.shape[-1]
     pixels = fragments.background[..., None] * background

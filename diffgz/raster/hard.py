@@ -119,8 +119,7 @@ def barycentrics(screen, tri, width: int, height: int):
     T = screen.shape[0]
     t = jnp.minimum(tri, T - 1)
     V = screen[t]  # (H, W, 3, 3)
-    # Coordinates and vertices by jnp.unstack, whose gradient is one stack (indexing's: a
-    # zero-padded copy of the whole array per use, summed).
+    # Coordinates and vertices by jnp.unstack, not indexing (``interpolate_channels``).
     x, y, _ = jnp.unstack(V, axis=-1)
     (x0, x1, x2), (y0, y1, y2) = jnp.unstack(x, axis=-1), jnp.unstack(y, axis=-1)
     py, px = jnp.meshgrid(

@@ -137,8 +137,8 @@ def soft_fragments(screen, selection: SoftSelection, sigma, gamma) -> Fragments:
     # must be computed once (``coverage.aggregate``).
     d, z, z_prime = materialized((d, z, coverage.inverse_depth(z, near, far)))
 
-    def split(a):  # the K kept and the runner-up: jnp.split, whose gradient is one concatenation
-        kept, runner_up = jnp.split(a, [K])  # (slicing's would be a zero-padded copy per slice)
+    def split(a):  # the K kept and the runner-up (jnp.split, not slicing: ``interpolate_channels``)
+        kept, runner_up = jnp.split(a, [K])
         return kept, runner_up[0]
 
     (d, d_next), (z_prime, z_next), (valid, valid_next) = split(d), split(z_prime), split(valid)
