@@ -17,9 +17,9 @@ from diffgz.presets import default_scene
 
 @pytest.mark.slow
 def test_looped_occlusion_matches_unrolled():
-    """K = 8 and 11 both ways, float64, with coincident layers (z' ties) and empty slots
-    (D = 0)."""
-    for K in (coverage.UNROLLED_UP_TO, coverage.UNROLLED_UP_TO + 3):
+    """K = 8, 11 and 12 both ways, float64, with coincident layers (z' ties) and empty slots
+    (D = 0): an odd and an even K, whose last offset K / 2 meets each pair twice."""
+    for K in (coverage.UNROLLED_UP_TO, coverage.UNROLLED_UP_TO + 3, coverage.UNROLLED_UP_TO + 4):
         _looped_matches_unrolled(K)
 
 
@@ -37,6 +37,10 @@ def _looped_matches_unrolled(K):
         )
         assert unrolled.shape == looped.shape == (K, 5, 7)
         np.testing.assert_allclose(looped, unrolled, rtol=1e-14, atol=1e-15)
+        # The sum over the candidates: in order up to UNROLLED_UP_TO, by halves beyond.
+        np.testing.assert_allclose(
+            coverage._sum_over_candidates(D), np.sum(np.asarray(D), 0), rtol=1e-14
+        )
         for occlusion in (coverage._occlusion_unrolled, coverage._occlusion_looped):
             assert (
                 float(

@@ -298,13 +298,14 @@ def _occlusion_unrolled(D, z_prime, gamma):
 
 
 def _occlusion_looped(D, z_prime, gamma):
-    """occlusion (K, ...) in a loop over the offset o = 1 .. K - 1 within a pair (j, j + o):
-    each step takes all K - o pairs at that offset at once, as K rows with the last o masked,
-    so that each pair's sigmoid is computed once (as in the unrolled form, P_kj = 1 - P_jk)
-    and no step sums over the candidates. Compiles in constant time; the gradient recomputes
-    each step (``jax.checkpoint``), so that memory stays K x the pixels, not K^2. A loop over
-    k that summed the K terms of one candidate at a time ran 5 to 6 times slower at K = 16
-    and 64 (2026-12-20, 256 x 256)."""
+    """occlusion (K, ...) in a loop over the offset o = 1 .. K // 2 within a pair (j, j + o
+    mod K): each step takes the K pairs at that offset at once, K rows, so that every pair's
+    sigmoid is computed once (as in the unrolled form, P_kj = 1 - P_jk), no row is wasted and
+    no step sums over the candidates (at o = K / 2, K even, the pairs (j, j + K / 2) and
+    (j + K / 2, j) are one pair: the rows j >= K / 2 are masked). Compiles in constant
+    time; the gradient recomputes each step (``jax.checkpoint``), so that memory stays K x
+    the pixels, not K^2. A loop over k that summed the K terms of one candidate at a time
+    ran 5 to 6 times slower at K = 16 and 64 (2026-12-20, 256 x 256)."""
     K = D.shape[0]
     j = jnp.arange(K).reshape((K,) + (1,) * (D.ndim - 1))
     z_twice, D_twice = jnp.concatenate([z_prime, z_prime]), jnp.concatenate([D, D])
@@ -313,16 +314,15 @@ def _occlusion_looped(D, z_prime, gamma):
     def step(occlusion, o):
         z_far = jax.lax.dynamic_slice_in_dim(z_twice, o, K)  # row j: candidate j + o (mod K)
         D_far = jax.lax.dynamic_slice_in_dim(D_twice, o, K)
-        pair = j < K - o  # the rows whose j + o is a candidate, not a wrap-around
+        pair = (2 * o < K) | (j < o)  # at o = K / 2, each pair once
         P = jax.nn.sigmoid((z_prime - z_far) / gamma)  # P_{j, j+o}: j is nearer than j + o
         occlusion = occlusion + jnp.where(pair, D_far * (1 - P), 0)
         onto_far = jnp.where(pair, D * P, 0)  # what j hides of j + o, in row j
-        # ... added to row j + o: the rows rotated by o (row k gets onto_far[k - o], and the
-        # rows k < o get masked ones)
+        # ... added to row j + o (mod K): the rows rotated by o (row k gets onto_far[k - o])
         rotated = jnp.concatenate([onto_far, onto_far])
         return occlusion + jax.lax.dynamic_slice_in_dim(rotated, K - o, K), None
 
-    return jax.lax.scan(step, jnp.zeros_like(D), jnp.arange(1, K))[0]
+    return jax.lax.scan(step, jnp.zeros_like(D), jnp.arange(1, K // 2 + 1))[0]
 
 
 def aggregate(covered, z_prime, gamma, faded=None):
@@ -366,9 +366,14 @@ def aggregate(covered, z_prime, gamma, faded=None):
 
 def _sum_over_candidates(a):
     """sum_k a[k] over the leading axis, added in order up to UNROLLED_UP_TO terms (as the
-    pairwise terms are), a reduction beyond: a long chain of adds fused into one XLA loop
-    compiles in time far above linear in K."""
+    pairwise terms are), by halves beyond (a tree of depth log2 K): a chain of K adds fused
+    into one XLA loop compiles in time far above linear in K, and a reduction went to
+    YNNPACK's library call (XLA's CPU default), which took 23 ms for K = 16 at 256 x 256."""
     if a.shape[0] <= UNROLLED_UP_TO:
         first, *rest = jnp.unstack(a)  # not a[k]: see _occlusion_unrolled
         return sum(rest, first)
-    return jnp.sum(a, axis=0)
+    while a.shape[0] > 1:
+        half = a.shape[0] // 2
+        low, high, odd = jnp.split(a, [half, 2 * half])  # not slices: see _occlusion_unrolled
+        a = jnp.concatenate([low + high, odd]) if odd.shape[0] else low + high
+    return a.reshape(a.shape[1:])
