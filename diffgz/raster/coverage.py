@@ -367,8 +367,9 @@ def aggregate(covered, z_prime, gamma, faded=None):
 def _sum_over_candidates(a):
     """sum_k a[k] over the leading axis, added in order up to UNROLLED_UP_TO terms (as the
     pairwise terms are), by halves beyond (a tree of depth log2 K): a chain of K adds fused
-    into one XLA loop compiles in time far above linear in K, and a reduction went to
-    YNNPACK's library call (XLA's CPU default), which took 23 ms for K = 16 at 256 x 256."""
+    into one XLA loop compiles in time far above linear in K, and on the CPU a reduction
+    goes to YNNPACK's library call (XLA's default there): the two in ``aggregate`` took
+    about a fifth of a soft render at K = 16, 256 x 256 (profiled 2026-12-21)."""
     if a.shape[0] <= UNROLLED_UP_TO:
         first, *rest = jnp.unstack(a)  # not a[k]: see _occlusion_unrolled
         return sum(rest, first)
