@@ -81,9 +81,13 @@ nearest or farthest (JAX splits the gradient between them). Besides, the runner-
 candidate's fade inherits it. These kinks crowd where several triangles meet at a pixel:
 there each one's coverage is about 1/2 (coverage follows the distance to the boundary), so
 their sum passes 1 (the min(1, .) kinks) and their keys nearly tie (the runner-up kinks).
-At steps wider than the kinks' spacing, central differences there disagree with the
-derivative although the image is continuous (``python -m bench.gradcheck_pot4`` splits the
-error between the pixels with more than K candidates and the rest).
+Inside a sliver the nearest edge changes along its medial axis, half its thickness from
+either edge: at the teapot's lid knob (pot4.cam.p, pixel (60, 122)) those kinks of d, in
+three slivers a few thousandths of a pixel thick, set the error of the field of view's
+derivative at K = 4 and 8. At steps wider than the kinks' spacing, central differences
+there disagree with the derivative although the image is continuous (``python -m
+bench.gradcheck_pot4`` splits the error between the pixels with more than K candidates
+and the rest).
 """
 
 from __future__ import annotations
