@@ -317,9 +317,9 @@ def test_gradients_pad_no_image_sized_array(mode, K):
     columns apart with jnp.unstack and jnp.split, whose transposes stack or concatenate
     the cotangents. Indexing one slice at a time (a[k], a[..., c]) transposes to a copy of
     the whole array per slice, zero-padded, and a sum of them all: K (K - 1) of them in the
-    pairwise depth test alone. At 96 x 96, K = 8, those sums took 21 of a camera gradient's
-    52 ms. Traced only (nothing compiles): no pad in the gradient may produce an array with
-    the image's (H, W) in its shape."""
+    pairwise depth test alone. At 96 x 96, K = 8, those sums took about two fifths of a
+    camera gradient's time (profiled 2026-12-21). Traced only (nothing compiles): no pad in
+    the gradient may produce an array with the image's (H, W) in its shape."""
     H, W = 12, 20
     scene = default_scene(W, H)
 
