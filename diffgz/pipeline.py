@@ -189,19 +189,24 @@ def shade(fragments: Fragments, scene: Scene) -> jax.Array:
         policy = jax.checkpoint_policies.save_only_these_names(LIGHT_TERMS, LISTED_ROWS)
         branches = [jax.checkpoint(b, policy=policy) for b in branches]
     level = sum((count_rows(fragments) > r).astype(jnp.int32) for r in sizes)
-    return jax.lax.switch(level, branches, fragments, scene)
+    # The vertex normals before the switch, not in each branch: inside a branch XLA's CPU
+    # code ran their (T x 3, 3) product 5 to 7 times slower (YNNPACK's call, profiled on the
+    # 10k sphere, 2026-12-21), and the bits are the same.
+    N = image_normals(_unfolded(scene))
+    return jax.lax.switch(level, branches, fragments, scene, N)
 
 
-def _shade_rows(fragments: Fragments, scene: Scene, size: int) -> jax.Array:
-    return _shade(list_rows(fragments, size), scene)
+def _shade_rows(fragments: Fragments, scene: Scene, N, size: int) -> jax.Array:
+    return _shade(list_rows(fragments, size), scene, N)
 
 
-def _shade(fragments: Fragments, scene: Scene) -> jax.Array:
+def _shade(fragments: Fragments, scene: Scene, N=None) -> jax.Array:
     background = background_color(scene.background, scene.dtype)
     if scene.mesh.positions.shape[0] == 0:  # no triangle: the background everywhere
         return jnp.broadcast_to(background, (scene.height, scene.width, 3))
     scene = _unfolded(scene)
-    N = image_normals(scene)
+    if N is None:
+        N = image_normals(scene)
     light = (scene.material, scene.lights, scene.ambient, fragments.sign_width)
     if scene.interp == "flat":
         if scene.lights.direction.shape[0] == 0 and scene.mesh.colors is not None:
