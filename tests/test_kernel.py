@@ -5,6 +5,8 @@ tile sizes, in float32 and float64, with packed and exact soft keys."""
 
 from __future__ import annotations
 
+import functools
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -12,9 +14,9 @@ import pytest
 
 import diffgz
 from diffgz import raster
-from diffgz.raster import kernel
-from diffgz.presets import application4_scene, default_scene, torus
 from diffgz.pipeline import screen_space
+from diffgz.presets import application4_scene, default_scene, torus
+from diffgz.raster import kernel
 from diffgz.scene import Mesh
 
 pytestmark = pytest.mark.skipif(
@@ -27,11 +29,17 @@ _PAIRS = {}
 
 def both_paths(fn, *args, static=()):
     """fn(*args) through the kernel and through the pure-JAX path. The choice is made when
-    tracing, so each path has its own jit of fn, only ever traced in its own mode (fn calls
-    diffgz.raster, which jits nothing itself); scenes of one shape share the compilations."""
-    if fn not in _PAIRS:
-        _PAIRS[fn] = (jax.jit(fn, static_argnums=static), jax.jit(fn, static_argnums=static))
-    with_kernel, pure = _PAIRS[fn]
+    tracing, so each path has its own jit, only ever traced in its own mode (fn calls
+    diffgz.raster, which jits nothing itself); scenes of one shape share the compilations.
+    The pure path's jit is of a new ``functools.partial`` of fn: JAX caches a trace by the
+    function traced, so that two jits of fn itself would share the kernel's trace (and the
+    pure path would never run; ``test_both_paths_trace_apart``)."""
+    if (fn, static) not in _PAIRS:
+        _PAIRS[fn, static] = (
+            jax.jit(fn, static_argnums=static),
+            jax.jit(functools.partial(fn), static_argnums=static),
+        )
+    with_kernel, pure = _PAIRS[fn, static]
     got = with_kernel(*args)
     kernel.available = False
     try:
@@ -39,6 +47,20 @@ def both_paths(fn, *args, static=()):
     finally:
         kernel.available = True
     return got, want
+
+
+def test_both_paths_trace_apart():
+    """The pure-JAX side of ``both_paths`` holds no kernel call, and the kernel side does."""
+    screen, in_front = random_screen(0, 8, 9, 7)
+    both_paths(hard_winners, screen, in_front, 9, 7, static=(2, 3))
+    with_kernel, pure = _PAIRS[hard_winners, (2, 3)]
+    kernel.available = False
+    try:
+        pure_text = pure.lower(screen, in_front, 9, 7).as_text()
+    finally:
+        kernel.available = True
+    assert kernel.PREFIX + "zbuffer" in with_kernel.lower(screen, in_front, 9, 7).as_text()
+    assert kernel.PREFIX not in pure_text
 
 
 def hard_winners(screen, in_front, width, height, tile=4):
@@ -124,9 +146,43 @@ def test_course_scenes_same_winners_and_candidates(course):
         got, want = both_paths(hard_winners, screen, in_front, *size, static=(2, 3))
         np.testing.assert_array_equal(got, want, err_msg=path.name)
         got, want = both_paths(soft_chosen, screen, in_front, *size, 0.5, 4, static=(2, 3, 5))
-        np.testing.assert_array_equal(got[0], want[0], err_msg=path.name)
         assert int(got[1]) == int(want[1])
         assert int(want[1]) > 0 or path.name.startswith("tri.")  # the teapot has more than 4
+        slots = [np.concatenate([c[0], c[2][..., None]], axis=-1) for c in (got, want)]
+        differ = np.argwhere(np.any(slots[0] != slots[1], axis=-1))
+        # Packed float32 keys are quantised, and the two paths round them in their own
+        # orders of operations: candidates whose keys lie within a quantum may come out in
+        # either order (coverage.py). Two pixels of pot4.p and pot4.g do so (0.2 and 0.55
+        # quanta apart, 2026-12-21); each path's order must be right to within a quantum.
+        assert len(differ) <= 4, (path.name, len(differ))
+        for y, x in differ:
+            for order in (slots[0][y, x], slots[1][y, x]):
+                keys = _keys_in_float64(screen, in_front, order, x, y, sigma=0.5)
+                assert np.all(np.diff(keys) <= _quantum(screen.shape[0])), (path.name, y, x)
+
+
+def _quantum(T):
+    """The step of select_top's packed float32 keys for T triangles (soft.select_soft)."""
+    lo, hi = raster.coverage.KEY_RANGE
+    return (hi - lo) / ((1 << (31 - max(1, T.bit_length()))) - 1)
+
+
+def _keys_in_float64(screen, in_front, order, x, y, sigma):
+    """The selection keys (``coverage.selection_key``) of triangles ``order`` at pixel
+    (x, y), worked out in float64; 0 for an empty slot (T)."""
+    with jax.enable_x64(True):
+        s = jnp.asarray(screen, jnp.float64)
+        near, far = raster.coverage.depth_range(s, jnp.asarray(in_front))
+        keys = []
+        for t in order.tolist():
+            if t >= s.shape[0]:
+                keys.append(0.0)
+                continue
+            tri = raster.coverage.triangles(*(list(s[t, :, i]) for i in range(3)))
+            d, _, z, _ = raster.coverage.soft_terms(tri, jnp.float64(x), jnp.float64(y))
+            z_prime = raster.coverage.inverse_depth(z, near, far)
+            keys.append(float(raster.coverage.selection_key(d, z_prime, jnp.float64(sigma))))
+    return np.array(keys)
 
 
 @pytest.mark.parametrize("K", [1, 3, 12])
