@@ -127,6 +127,15 @@ def test_zbuffer_matches_pure_jax_on_extreme_triangles():
     assert not drawn & {0, 1, 2, 4, 5, 8}
 
 
+def test_zbuffer_of_a_one_pixel_image():
+    """A 1 x 1 image: the kernel's z-buffer starts at 1 (its offsets held only 0, and it
+    read the 1 past their end, so that the pixel was left undrawn)."""
+    screen = jnp.array([[[-5, -5, 0.5], [5, -5, 0.5], [0, 5, 0.5]]], jnp.float32)
+    got, want = both_paths(hard_winners, screen, jnp.ones(1, bool), 1, 1, static=(2, 3))
+    np.testing.assert_array_equal(got, want)
+    assert np.asarray(want).ravel().tolist() == [0]
+
+
 def test_zbuffer_matches_pure_jax_in_float64():
     with jax.enable_x64(True):
         screen, in_front = random_screen(2, 40, 19, 21, np.float64)

@@ -456,7 +456,7 @@ if available:
             valid,
             box_lo,
             box_hi,
-            _arange(max(width, height), like),
+            _arange(max(width, height, 2), like),
             width,
             height,
             winner,
