@@ -189,9 +189,9 @@ def shade(fragments: Fragments, scene: Scene) -> jax.Array:
         policy = jax.checkpoint_policies.save_only_these_names(LIGHT_TERMS, LISTED_ROWS)
         branches = [jax.checkpoint(b, policy=policy) for b in branches]
     level = sum((count_rows(fragments) > r).astype(jnp.int32) for r in sizes)
-    # The vertex normals before the switch, not in each branch: inside a branch XLA's CPU
-    # code ran their (T x 3, 3) product 5 to 7 times slower (YNNPACK's call, profiled on the
-    # 10k sphere, 2026-12-21), and the bits are the same.
+    # The vertex normals once, before the switch, rather than in each branch (each compiled
+    # its own (T x 3, 3) product): the same bits. Paired, on the 10k sphere at 256 x 256 the
+    # hard render took 0.84 to 0.98 of its time (2026-12-21); at 1k, no change.
     N = image_normals(_unfolded(scene))
     return jax.lax.switch(level, branches, fragments, scene, N)
 
