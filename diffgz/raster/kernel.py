@@ -9,10 +9,10 @@ code cannot do that: a scatter into the image runs several times slower than a l
 top-K needs K + 1 passes over the pairs. The kernels reproduce the pure-JAX path
 (``topk.select_top``): the same edge functions, depths and keys, written in the same order
 and precision, and the same tie rule (the earlier triangle). The hard winners come out
-the same; soft keys may round differently (XLA's CPU code fuses some multiply-adds), so
-that two candidates whose float32 keys lie within a quantum of each other can come out
-in either order (two pixels of pot4.p and of pot4.g at K = 4, whose images are the same;
-``tests/test_kernel.py``).
+the same; soft keys may round differently (XLA's CPU code contracts some products and sums
+into fused multiply-adds, as it does in the hard barycentrics), so that two candidates
+whose float32 keys lie within a quantum of each other can come out in either order (two
+pixels of pot4.p and of pot4.g at K = 4, whose images are the same; tests/test_kernel.py).
 
 ``lax.platform_dependent`` picks them on the CPU only; other platforms (a GPU) run the
 pure-JAX path, which is also what runs where Numba is not installed, or with the
