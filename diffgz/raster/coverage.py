@@ -98,7 +98,7 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array
 
-from ..safe import above_small, safe_sqrt
+from ..safe import above_small, materialized_gradient, safe_sqrt
 
 CUTOFF = 1.0  # coverage reaches sigma * CUTOFF pixels outside a triangle, and no further
 TRANSMITTANCE_FLOOR = 1e-6  # keeps weights defined when 3 or more layers coincide exactly
@@ -163,6 +163,9 @@ def soft_terms(tri: Triangles, px, py):
         t = jnp.clip((rx * ex + ry * ey) * tri.inv_length2[k], 0, 1)
         qx, qy = rx - t * ex, ry - t * ey
         distances.append(qx * qx + qy * qy)
+    # Their gradients once into memory (``safe.materialized_gradient``): each set-up field's
+    # cotangent would otherwise redo the backward pass of what follows.
+    bary, distances = materialized_gradient((bary, distances))
     inside = (bary[0] > 0) & (bary[1] > 0) & (bary[2] > 0)
     dist = safe_sqrt(jnp.minimum(jnp.minimum(distances[0], distances[1]), distances[2]))
     d = jnp.where(inside, dist, -dist)
