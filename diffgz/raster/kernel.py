@@ -163,8 +163,8 @@ if available:
     def _zbuffer(x, y, z, area2, valid, box_lo, box_hi, offsets, width, height, winner):
         """hard.rasterize_hard's fragments, one triangle at a time: winner (H * W,) int32
         gets the triangle of least depth (strictly less: the earlier one on equal depth).
-        offsets[i] is i in the coordinates' dtype, so that every operation stays in it.
-        valid and the boxes: ``_hard_boxes``.
+        offsets: ``_offsets`` (offsets[i] is i in the coordinates' dtype). valid and the boxes:
+        ``_hard_boxes``.
 
         Each row of a box wider than NARROW_FROM columns is walked only over the pixels that
         a float64 bound lets through (``_row_span``); every pixel left is tested as the
@@ -397,7 +397,12 @@ if available:
         return True
 
     @_jit
-    def _arange(n, like):
+    def _offsets(width, height, like):
+        """0, 1, 2, ... in like's type: the pixel coordinates of a width x height image, and
+        the small constants the kernels read from it (up to offsets[15]), so that every
+        operation stays in that type. At least 16 long, whatever the image (a 1 x 1 image's
+        z-buffer once read its 1 from past the end)."""
+        n = max(width, height, 16)
         out = np.full(n, like)  # like's type
         for i in range(n):
             out[i] = i
@@ -456,7 +461,7 @@ if available:
             valid,
             box_lo,
             box_hi,
-            _arange(max(width, height, 2), like),
+            _offsets(width, height, like),
             width,
             height,
             winner,
@@ -488,7 +493,7 @@ if available:
             _buffer(frame, _ARGS, 8, _I32),
             _buffer(frame, _ARGS, 9, _I32).reshape((T, 2)),
             _buffer(frame, _ARGS, 10, _I32).reshape((T, 2)),
-            _arange(max(width, height, 16), like),
+            _offsets(width, height, like),
             width,
             height,
             near,
