@@ -69,7 +69,7 @@ def hard_winners(screen, in_front, width, height, tile=4):
 
 def soft_chosen(screen, in_front, width, height, sigma, K):
     selection = raster.select_soft(screen, in_front, width, height, sigma=sigma, K=K)
-    return selection.chosen, selection.truncated, selection.runner_up
+    return selection.chosen, selection.truncated, selection.runner_up, selection.valid_tri
 
 
 def random_screen(seed, T, W, H, dtype=np.float32):
@@ -166,7 +166,7 @@ def test_course_scenes_same_winners_and_candidates(course):
         assert len(differ) <= 4, (path.name, len(differ))
         for y, x in differ:
             for order in (slots[0][y, x], slots[1][y, x]):
-                keys = _keys_in_float64(screen, in_front, order, x, y, sigma=0.5)
+                keys = _keys_in_float64(screen, want[3], order, x, y, sigma=0.5)
                 assert np.all(np.diff(keys) <= _quantum(screen.shape[0])), (path.name, y, x)
 
 
@@ -176,12 +176,13 @@ def _quantum(T):
     return (hi - lo) / ((1 << (31 - max(1, T.bit_length()))) - 1)
 
 
-def _keys_in_float64(screen, in_front, order, x, y, sigma):
+def _keys_in_float64(screen, valid_tri, order, x, y, sigma):
     """The selection keys (``coverage.selection_key``) of triangles ``order`` at pixel
-    (x, y), worked out in float64; 0 for an empty slot (T)."""
+    (x, y), worked out in float64 over the depth range of the triangles drawn
+    (``SoftSelection.valid_tri``, as soft.select_soft takes it); 0 for an empty slot (T)."""
     with jax.enable_x64(True):
         s = jnp.asarray(screen, jnp.float64)
-        near, far = raster.coverage.depth_range(s, jnp.asarray(in_front))
+        near, far = raster.coverage.depth_range(s, jnp.asarray(valid_tri))
         keys = []
         for t in order.tolist():
             if t >= s.shape[0]:
