@@ -104,6 +104,35 @@ def test_soft_image_is_continuous_where_the_kept_candidates_change(K):
             )
 
 
+def test_weights_change_at_a_bounded_rate_where_every_candidate_is_nearly_hidden():
+    """A fan of six triangles around a vertex at the pixel (each covering about half of it,
+    at depths within a few gammas): each one's occlusion by the others passes 1, so that
+    every transmittance is 0 or nearly so. As one of them moves nearer, the weights must
+    change at a rate bounded by the depth order's (about 1 / gamma), not by the inverse of
+    the transmittances left (``coverage.FLOOR_BELOW``): the earlier floor of 1e-6 let the
+    nearest take the pixel within 1e-5 of z' (a slope of 7e5), on the course's teapot a jump
+    of 0.18 within 2e-7 of camera motion. Where all are hidden the pixel is split by
+    coverage."""
+    from diffgz.raster import coverage
+
+    gamma = 0.01
+    t = np.linspace(-2e-3, 2e-3, 4001)
+    z_prime = np.array([0.5, 0.502, 0.499, 0.5015, 0.4985, 0.501])[:, None] + 0 * t
+    z_prime[1] += t  # the one that moves
+    D = np.array([0.45, 0.5, 0.48, 0.47, 0.5, 0.46])[:, None] + 0 * t
+    with jax.enable_x64(True):
+        w, background = coverage.aggregate(jnp.asarray(D), jnp.asarray(z_prime), gamma)
+        w = np.asarray(w)
+    slope = np.max(np.abs(np.diff(w, axis=1))) / (t[1] - t[0])
+    assert 1 / gamma < slope <= 3 / gamma, slope  # it does change, at about the sigmoid's rate
+    np.testing.assert_allclose(w.sum(0), 1, rtol=1e-12)
+    np.testing.assert_allclose(np.asarray(background), 0, atol=1e-12)
+    # At the start every candidate is hidden (the floor alone): the pixel split by coverage.
+    np.testing.assert_allclose(w[:, 0], D[:, 0] / D[:, 0].sum(), rtol=1e-12)
+    # Moved nearer, it shows more, but the others still show: no candidate takes the pixel.
+    assert w[1, -1] > w[1, 0] and np.all(w[:, -1] > 0.1)
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("K", [1, 2, 4])
 def test_soft_gradient_matches_central_differences_on_crossing_layers(K):

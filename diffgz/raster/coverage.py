@@ -13,11 +13,18 @@ z_near) in [0, 1] (1 nearest; z_near, z_far the scene's depth range):
     alpha               = min(1, sum_k D_k)       (coverage of the union of the candidates)
     pixel         C     = sum_k w_k C_k + (1 - alpha) C_bg   (the background term)
 
-Where three or more layers coincide exactly every T_k can be 0; a floor epsilon = 1e-6 is
-then added to each T_k, fading in linearly as the mean transmittance sum_k D_k T_k /
-sum_k D_k falls below 1e-3 (0 above it: a continuous kink there), so that the weights stay
-defined and split the pixel by coverage. Elsewhere a fully hidden candidate weighs exactly
-0, and the compact layout (``raster.compact``) does not shade it.
+Where the candidates hide each other almost entirely (three or more layers that coincide, or
+a fan of triangles around a vertex at the pixel, each covering about half of it), every T_k
+can be 0 or nearly so. A floor f = max(0, FLOOR_BELOW - r) is then added to each T_k, where
+r = sum_k D_k T_k / alpha is the visible fraction of the pixel's coverage (1 for a pixel
+whose nearest layer covers it, 0 where all are hidden): the weights then split the pixel by
+coverage, and they change at most at a rate of about 1 / FLOOR_BELOW with the T_k (a kink
+where r = FLOOR_BELOW). Elsewhere (r >= FLOOR_BELOW) a fully hidden candidate weighs exactly
+0, and the compact layout (``raster.compact``) does not shade it. (Before, a floor of 1e-6
+faded in where the mean transmittance sum_k D_k T_k / sum_k D_k fell below 1e-3: the weights
+were then a ratio of T_k of order 1e-5, and on the course's teapot at K = 8 the lid knob's
+fan of triangles at pixel (60, 122) changed by 0.18 (its channels' sum) within 2e-7 scene
+units of camera motion.)
 
 The coverage is a documented equivalent of SoftRas's sigmoid(d / sigma): the same shape
 (1/2 on the edge, D(d) + D(-d) = 1), but exactly 0 beyond sigma outside and 1 beyond sigma
@@ -73,10 +80,11 @@ thickness, so its shading would change that fast: soft fragments are shaded at p
 moved towards the centroid on triangles thinner than sigma (``shading_barycentrics``),
 which bounds the rate by about 1 / sigma (depth and coverage keep the clipped ones).
 
-Kinks (continuous, one-sided derivatives): d where the nearest edge changes (its gradient at d = 0
-exactly is 0), the clipped barycentrics where a clip starts, min(1, .) in T and alpha, and
-the depth range (z_near, z_far: a min and a max over vertices) where two vertices tie for
-nearest or farthest (JAX splits the gradient between them). Besides, the runner-up's key
+Kinks (continuous, one-sided derivatives): d where the nearest edge changes (its gradient
+at d = 0 exactly is 0), the clipped barycentrics where a clip starts, min(1, .) in T and
+alpha, the floor where r = FLOOR_BELOW, and the depth range (z_near, z_far: a min and a max
+over vertices) where two vertices tie for nearest or farthest (JAX splits the gradient
+between them). Besides, the runner-up's key
 (a max over the candidates not kept) has a kink wherever two of them swap, and every kept
 candidate's fade inherits it. These kinks crowd where several triangles meet at a pixel:
 there each one's coverage is about 1/2 (coverage follows the distance to the boundary), so
@@ -101,8 +109,9 @@ from jaxtyping import Array
 from ..safe import above_small, materialized_gradient, safe_sqrt
 
 CUTOFF = 1.0  # coverage reaches sigma * CUTOFF pixels outside a triangle, and no further
-TRANSMITTANCE_FLOOR = 1e-6  # keeps weights defined when 3 or more layers coincide exactly
-FLOOR_BELOW = 1e-3  # ... applied (fading in linearly) where the mean transmittance is below this
+# Where less than this fraction of a pixel's coverage is visible (all its candidates nearly
+# hidden), a floor of the shortfall is added to each transmittance (module docstring).
+FLOOR_BELOW = 0.1
 
 
 class Triangles(NamedTuple):
@@ -357,16 +366,15 @@ def aggregate(covered, z_prime, gamma, faded=None):
         D, z_prime, gamma
     )
     transmittance = 1 - jnp.minimum(occlusion, 1)
-    # The floor only where the candidates' mean transmittance is below FLOOR_BELOW (three
-    # or more layers coincide): elsewhere a fully hidden fragment weighs exactly 0, so that
-    # compact fragments (``raster.compact``) leave it out.
+    # The floor only where less than FLOOR_BELOW of the coverage is visible (the candidates
+    # hide each other almost entirely): elsewhere a fully hidden fragment weighs exactly 0,
+    # so that compact fragments (``raster.compact``) leave it out.
     sum_D = _sum_over_candidates(D)
     visible = _sum_over_candidates(D * transmittance)
-    mean_T = visible / above_small(sum_D)
-    floor = TRANSMITTANCE_FLOOR * jnp.maximum(0, 1 - mean_T / FLOOR_BELOW)
+    alpha = jnp.minimum(sum_D, 1)
+    floor = jnp.maximum(0, FLOOR_BELOW - visible / above_small(alpha))
     omega = D * (transmittance + floor)
     total = _sum_over_candidates(omega)
-    alpha = jnp.minimum(sum_D, 1)
     scale = alpha / above_small(total)
     return omega * scale, 1 - alpha
 
