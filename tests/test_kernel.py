@@ -17,6 +17,7 @@ from diffgz import raster
 from diffgz.pipeline import screen_space
 from diffgz.presets import application4_scene, default_scene, torus
 from diffgz.raster import kernel
+from diffgz.raster.topk import packed_levels
 from diffgz.scene import Mesh
 
 pytestmark = pytest.mark.skipif(
@@ -173,7 +174,7 @@ def test_course_scenes_same_winners_and_candidates(course):
 def _quantum(T):
     """The step of select_top's packed float32 keys for T triangles (soft.select_soft)."""
     lo, hi = raster.coverage.KEY_RANGE
-    return (hi - lo) / ((1 << (31 - max(1, T.bit_length()))) - 1)
+    return (hi - lo) / packed_levels(T)
 
 
 def _keys_in_float64(screen, valid_tri, order, x, y, sigma):
@@ -211,7 +212,7 @@ def test_soft_candidates_with_exact_keys_match_pure_jax():
     """Past 2^15 triangles the keys are not packed (select_top compares exact floats)."""
     positions, normals = torus(n_major=120, n_minor=140)  # 33,600 triangles
     scene = application4_scene(Mesh(jnp.asarray(positions), jnp.asarray(normals)), 48, 48)
-    assert 31 - scene.mesh.positions.shape[0].bit_length() < 16
+    assert packed_levels(scene.mesh.positions.shape[0]) == 0
     screen, in_front = screen_space(scene)
     got, want = both_paths(soft_chosen, screen, in_front, 48, 48, 0.5, 2, static=(2, 3, 5))
     np.testing.assert_array_equal(got[0], want[0])

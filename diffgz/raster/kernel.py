@@ -40,6 +40,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .coverage import KEY_RANGE
+from .topk import packed_levels
 
 try:  # Numba is a dependency, but the renderer works (more slowly) without it
     import numba
@@ -609,10 +610,8 @@ def soft_candidates(bins, setup, near, far, sigma, reach, K: int, width: int, he
     best first (T for an empty slot), as ``soft.select_soft``'s pure-JAX path keeps them
     (``select_top`` with ``key_range=coverage.KEY_RANGE``)."""
     T = bins.x.shape[0]
-    tri_bits = max(1, T.bit_length())
-    key_bits = 31 - tri_bits
-    packed = key_bits >= 16 and bins.x.dtype == jnp.float32  # as soft.select_soft
-    levels = (1 << key_bits) - 1 if packed else 0
+    levels = packed_levels(T) if bins.x.dtype == jnp.float32 else 0  # as soft.select_soft
+    packed = levels > 0
     lo, hi = KEY_RANGE
     scale = levels / (hi - lo)
     dtype = bins.x.dtype

@@ -9,6 +9,16 @@ import jax.numpy as jnp
 from ..safe import materialized
 
 
+def packed_levels(T: int) -> int:
+    """How many levels (2^b - 1) a quantised key of ``select_top`` has for T triangles: the
+    triangle ids take the lower bits of an int32's 31 and the key the upper b; 0 where that
+    leaves fewer than 16 bits, and keys are then compared exact. Packed keys closer than
+    KEY_RANGE's width / levels count as equal."""
+    tri_bits = max(1, int(T).bit_length())
+    key_bits = 31 - tri_bits
+    return (1 << key_bits) - 1 if key_bits >= 16 else 0
+
+
 def select_top(fragments_of, n_chunks, n_pix: int, T: int, K: int, key_range=None, spare=False):
     """Per pixel, the K fragments with the largest key, best first: (n_pix, K) triangle ids.
 
@@ -30,12 +40,11 @@ def select_top(fragments_of, n_chunks, n_pix: int, T: int, K: int, key_range=Non
     from the top in the lower bits, so that a round is one scatter-max; keys closer than
     (hi - lo) / 2^b count as equal.
     """
-    tri_bits = max(1, int(T).bit_length())
-    key_bits = 31 - tri_bits
-    packed = key_range is not None and key_bits >= 16
+    levels = packed_levels(T)
+    packed = key_range is not None and levels > 0
     if packed:
         lo, hi = key_range
-        levels = (1 << key_bits) - 1
+        tri_bits = max(1, int(T).bit_length())
         low_mask = (1 << tri_bits) - 1
 
         def prepare(pix, key, tri):
