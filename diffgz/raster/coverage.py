@@ -90,15 +90,15 @@ several triangles meet at a pixel: there each one's coverage is about 1/2 (cover
 the distance to the boundary), so their sum passes 1 (the min(1, .) kinks) and their keys
 nearly tie (the runner-up kinks). Inside a sliver the nearest edge changes along its medial
 axis, half its thickness from either edge: at the teapot's lid knob (pot4.cam.p, pixel
-(60, 122)) those kinks of d, in three slivers a few thousandths of a pixel thick, set the error
-of the field of view's derivative at K = 4 and 8 (the pixel lies inside triangle 680, 0.0022
-pixels thick there, whose d peaks at 0.0011 on the medial axis). Where a pixel outside a
-triangle seen nearly edge-on starts a clip, the depth's kink is amplified by 1 / (4 gamma)
-in the depth order (pixel (103, 225) at K = 8, camera x: triangle 577's z' slope goes from -11.4 to
-0.24 per scene unit, its weight's from -699 to 8). At steps wider than the kinks' spacing,
-central differences there disagree with the derivative although the image is continuous
-(``python -m bench.gradcheck_pot4`` splits the error between the pixels with more than K
-candidates and the rest).
+(60, 122)) those kinks of d, in three slivers a few thousandths of a pixel thick, set the
+error of the field of view's derivative at K = 4 and 8 (the pixel lies inside triangle 680,
+0.0022 pixels thick there, whose d peaks at 0.0011 on the medial axis). Where a pixel
+outside a triangle seen nearly edge-on starts a clip, the depth's kink is amplified by 1 /
+(4 gamma) in the depth order (pixel (103, 225) at K = 8, camera x: triangle 577's z' slope
+goes from -11.4 to 0.24 per scene unit, its weight's from -699 to 8). At steps wider than
+the kinks' spacing, central differences there disagree with the derivative although the
+image is continuous (``python -m bench.gradcheck_pot4`` splits the error between the pixels
+with more than K candidates and the rest).
 """
 
 from __future__ import annotations
