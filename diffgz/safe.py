@@ -136,6 +136,25 @@ def materialized(values, key=None):
     return jax.lax.cond(keep, lambda v: v, poisoned if floats else lambda v: v, values)
 
 
+def materialized_value(values):
+    """``values`` (a pytree of floating arrays) computed once into memory, as
+    ``materialized`` computes them, while their derivatives pass through untouched: the
+    conditional is in the primal program only, not in a JVP, a Jacobian or a gradient
+    (there, it made a soft vertex gradient about 3% slower for nothing)."""
+    leaves, treedef = jax.tree_util.tree_flatten(values)
+    return jax.tree_util.tree_unflatten(treedef, _value_barrier(leaves))
+
+
+@jax.custom_jvp
+def _value_barrier(values):
+    return materialized(values)
+
+
+@_value_barrier.defjvp
+def _value_barrier_jvp(primals, tangents):
+    return _value_barrier(primals[0]), tangents[0]
+
+
 def materialized_gradient(values):
     """``values`` (a pytree) unchanged, but the derivatives flowing through them, forward
     or backward, are computed once into memory.

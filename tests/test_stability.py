@@ -251,9 +251,10 @@ def test_faint_coverage_has_finite_derivatives():
 
 
 def test_materialized_and_materialized_gradient_change_no_value_or_derivative():
-    """safe.materialized / materialized_gradient only decide what XLA keeps in memory: values,
-    reverse- and forward-mode derivatives are those of the plain function; NaN stays NaN."""
-    from diffgz.safe import materialized, materialized_gradient
+    """safe.materialized / materialized_gradient / materialized_value only decide what XLA
+    keeps in memory: values, reverse- and forward-mode derivatives are those of the plain
+    function; NaN stays NaN. materialized_value's derivatives hold no conditional."""
+    from diffgz.safe import materialized, materialized_gradient, materialized_value
 
     def f(x, barrier):
         a, b, flag = barrier((jnp.sin(x), x * x, x > 0))
@@ -262,7 +263,7 @@ def test_materialized_and_materialized_gradient_change_no_value_or_derivative():
     x = jnp.linspace(-1.0, 2.0, 7)
     plain = lambda x: f(x, lambda v: v)  # noqa: E731
     keyed = functools.partial(materialized, key=x)  # the predicate tests x[0] instead
-    for barrier in (materialized, keyed, materialized_gradient):
+    for barrier in (materialized, keyed, materialized_gradient, materialized_value):
         g = lambda x: f(x, barrier)  # noqa: E731
         assert float(g(x)) == float(plain(x))
         np.testing.assert_allclose(
@@ -272,6 +273,14 @@ def test_materialized_and_materialized_gradient_change_no_value_or_derivative():
             np.asarray(jax.jacfwd(g)(x)), np.asarray(jax.jacfwd(plain)(x)), rtol=1e-6
         )
         assert np.isnan(float(jax.jit(g)(x.at[0].set(jnp.nan))))
+
+    def conditionals(barrier):  # in the primal program, and in its linearisation
+        g = lambda x: f(x, barrier)  # noqa: E731
+        linear = jax.linearize(g, x)[1]
+        return [str(jax.make_jaxpr(h)(x)).count("cond[") for h in (g, linear)]
+
+    assert conditionals(materialized) == [1, 1]
+    assert conditionals(materialized_value) == [1, 0]
     # With a key, NaN there (and only there) makes every floating result NaN.
     poisoned = materialized((x, x > 0), key=x.at[3].set(jnp.nan).at[0].set(jnp.nan))
     assert np.all(np.isnan(np.asarray(poisoned[0]))) and poisoned[1].dtype == jnp.bool_

@@ -109,7 +109,7 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array
 
-from ..safe import above_small, materialized_gradient, safe_sqrt
+from ..safe import above_small, materialized_gradient, materialized_value, safe_sqrt
 
 CUTOFF = 1.0  # coverage reaches sigma * CUTOFF pixels outside a triangle, and no further
 # Where less than this fraction of a pixel's coverage is visible (all its candidates nearly
@@ -159,13 +159,20 @@ def triangles(x, y, z) -> Triangles:
     )
 
 
-def soft_terms(tri: Triangles, px, py):
+def soft_terms(tri: Triangles, px, py, materialize=False):
     """Signed distance, clipped barycentrics and depth of triangles at points.
 
     tri: ``triangles(...)``; px, py: points, broadcastable against its arrays. Returns d, the
     signed distance from the point to the triangle's boundary (positive inside), bary (a
     tuple of 3) clipped to the triangle and renormalised (equal to the plane's barycentrics
     inside), z interpolated with them, and ok, False for zero-area triangles.
+
+    materialize: the three barycentrics and squared edge distances into memory before d, z
+    and the clipped barycentrics are made of them (``safe.materialized_value``). XLA's CPU
+    code otherwise fuses them, and the set-up they read, into each of those results and
+    redoes them there: soft fragments (``soft.soft_fragments``, K + 1 candidates a pixel)
+    then took 1.15 times as long. Left off where the terms are computed per (triangle,
+    tile) pair in a loop (``soft.select_soft``'s pure-JAX path), which reads them once.
     """
     distances, bary = [], []
     for k in range(3):
@@ -178,6 +185,8 @@ def soft_terms(tri: Triangles, px, py):
     # Their gradients once into memory (``safe.materialized_gradient``): each set-up field's
     # cotangent would otherwise redo the backward pass of what follows.
     bary, distances = materialized_gradient((bary, distances))
+    if materialize:
+        bary, distances = materialized_value((bary, distances))
     inside = (bary[0] > 0) & (bary[1] > 0) & (bary[2] > 0)
     dist = safe_sqrt(jnp.minimum(jnp.minimum(distances[0], distances[1]), distances[2]))
     d = jnp.where(inside, dist, -dist)

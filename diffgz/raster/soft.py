@@ -122,7 +122,7 @@ def soft_fragments(screen, selection: SoftSelection, sigma, gamma) -> Fragments:
         setup = coverage.triangles(*([v[t] for v in by_vertex] for by_vertex in coordinates))
         # The gradient of every set-up field once into memory (``safe.materialized_gradient``).
         setup = materialized_gradient(setup)
-        d, bary, z, ok = coverage.soft_terms(setup, px, py)
+        d, bary, z, ok = coverage.soft_terms(setup, px, py, materialize=True)
         valid = (tri < T) & selection.valid_tri[t] & ok & (d > -reach)
         return d, coverage.shading_barycentrics(bary, setup, sigma), z, valid
 
