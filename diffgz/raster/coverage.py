@@ -170,9 +170,10 @@ def soft_terms(tri: Triangles, px, py, materialize=False):
     materialize: the three barycentrics and squared edge distances into memory before d, z
     and the clipped barycentrics are made of them (``safe.materialized_value``). XLA's CPU
     code otherwise fuses them, and the set-up they read, into each of those results and
-    redoes them there: soft fragments (``soft.soft_fragments``, K + 1 candidates a pixel)
-    then took 1.15 times as long. Left off where the terms are computed per (triangle,
-    tile) pair in a loop (``soft.select_soft``'s pure-JAX path), which reads them once.
+    redoes them there: a soft render (``soft.soft_fragments``, K + 1 candidates a pixel)
+    then took 1.08 to 1.2 times as long (the teapot at 256 px, 2026-12-21). Left off where
+    the terms are computed per (triangle, tile) pair in a loop (``soft.select_soft``'s
+    pure-JAX path), which reads them once.
     """
     distances, bary = [], []
     for k in range(3):
