@@ -9,13 +9,17 @@ import jax.numpy as jnp
 from ..safe import materialized
 
 
+def _id_bits(T: int) -> int:
+    """The low bits of a packed key (``select_top``) that hold a triangle's rank, T triangles."""
+    return max(1, int(T).bit_length())
+
+
 def packed_levels(T: int) -> int:
     """How many levels (2^b - 1) a quantised key of ``select_top`` has for T triangles: the
-    triangle ids take the lower bits of an int32's 31 and the key the upper b; 0 where that
-    leaves fewer than 16 bits, and keys are then compared exact. Packed keys closer than
-    KEY_RANGE's width / levels count as equal."""
-    tri_bits = max(1, int(T).bit_length())
-    key_bits = 31 - tri_bits
+    triangle ids take the lower bits of an int32's 31 (``_id_bits``) and the key the upper
+    b; 0 where that leaves fewer than 16 bits, and keys are then compared exact. Packed keys
+    closer than KEY_RANGE's width / levels count as equal."""
+    key_bits = 31 - _id_bits(T)
     return (1 << key_bits) - 1 if key_bits >= 16 else 0
 
 
@@ -44,7 +48,7 @@ def select_top(fragments_of, n_chunks, n_pix: int, T: int, K: int, key_range=Non
     packed = key_range is not None and levels > 0
     if packed:
         lo, hi = key_range
-        tri_bits = max(1, int(T).bit_length())
+        tri_bits = _id_bits(T)
         low_mask = (1 << tri_bits) - 1
 
         def prepare(pix, key, tri):
