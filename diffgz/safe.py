@@ -137,10 +137,10 @@ def materialized(values, key=None):
 
 
 def materialized_value(values):
-    """``values`` (a pytree of floating arrays) computed once into memory, as
-    ``materialized`` computes them, while their derivatives pass through untouched: the
-    conditional is in the primal program only, not in a JVP, a Jacobian or a gradient
-    (there, it made a soft vertex gradient about 3% slower for nothing)."""
+    """``values`` (a pytree of arrays) computed once into memory, as ``materialized``
+    computes them (key: its first floating value), while their derivatives pass through
+    untouched: the conditional is in the primal program only, not in a JVP, a Jacobian or
+    a gradient (there, it made a soft vertex gradient about 3% slower for nothing)."""
     leaves, treedef = jax.tree_util.tree_flatten(values)
     return jax.tree_util.tree_unflatten(treedef, _value_barrier(leaves))
 
