@@ -26,6 +26,10 @@ os.environ.setdefault(
 from diffgz.cache import enable_compilation_cache  # noqa: E402
 
 enable_compilation_cache()
+# Every program is kept, not only those that take over diffgz.cache.MIN_COMPILE_S to compile:
+# the test processes, the notebooks' kernels and the command lines' processes run many of the
+# same small ones (eager operations above all), and reading one back is faster than compiling.
+jax.config.update("jax_persistent_cache_min_compile_time_secs", 0)
 from diffgz import data  # noqa: E402
 
 # The notebooks repeat work that these test modules do (notebook 04 is the stability suite
@@ -137,14 +141,30 @@ def course() -> Course:
     return Course(shared, shared / "hw4", shared / "scenes")
 
 
+# A test process keeps JAX's caches from one module to the next (eager operations and programs
+# that several modules run are then compiled once) until its memory mappings pass this many.
+# Every compiled program holds some, and the kernel's per-process limit (vm.max_map_count,
+# 65530 here) is reached within a whole suite: test_soft alone adds 30k, and with no limit the
+# suite crashed inside XLA's compiler in test_stability.
+MAP_BUDGET = 20_000
+
+
+def _memory_maps() -> int | None:
+    try:
+        with open("/proc/self/maps", "rb") as f:
+            return sum(1 for _ in f)
+    except OSError:  # not Linux: no count, so the caches are emptied after every module
+        return None
+
+
 @pytest.fixture(autouse=True, scope="module")
-def _fresh_jax_caches():
-    """Each test module leaves JAX's caches empty behind it. A whole-suite process would
-    otherwise keep every program it compiled, and their memory mappings add up towards the
-    kernel's per-process limit (vm.max_map_count, 65530 here): test_soft alone reaches 30k,
-    and without this the suite crashed inside XLA's compiler in test_stability."""
+def _bounded_jax_caches():
+    """Empties JAX's caches after a test module where the process holds more than
+    MAP_BUDGET memory mappings (or where they cannot be counted)."""
     yield
-    jax.clear_caches()
+    maps = _memory_maps()
+    if maps is None or maps > MAP_BUDGET:
+        jax.clear_caches()
 
 
 @pytest.fixture
