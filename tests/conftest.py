@@ -142,28 +142,34 @@ def course() -> Course:
 
 
 # A test process keeps JAX's caches from one module to the next (eager operations and programs
-# that several modules run are then compiled once) until its memory mappings pass this many.
-# Every compiled program holds some, and the kernel's per-process limit (vm.max_map_count,
-# 65530 here) is reached within a whole suite: test_soft alone adds 30k, and with no limit the
-# suite crashed inside XLA's compiler in test_stability.
+# that several modules run are then compiled once) until its memory mappings or its resident
+# memory pass these. Every compiled program holds some mappings, and the kernel's per-process
+# limit (vm.max_map_count, 65530 here) is reached within a whole suite: test_soft alone adds
+# 30k, and with no limit the suite crashed inside XLA's compiler in test_stability. The caches
+# also hold the constants that traced functions close over (a test's meshes).
 MAP_BUDGET = 20_000
+RESIDENT_BUDGET = 4 << 30  # bytes
 
 
-def _memory_maps() -> int | None:
+def _over_budget() -> bool:
+    """Whether this process holds more than MAP_BUDGET memory mappings or RESIDENT_BUDGET
+    bytes of resident memory; True where they cannot be read (not Linux)."""
     try:
         with open("/proc/self/maps", "rb") as f:
-            return sum(1 for _ in f)
-    except OSError:  # not Linux: no count, so the caches are emptied after every module
-        return None
+            maps = sum(1 for _ in f)
+        with open("/proc/self/status") as f:
+            kib = next(int(line.split()[1]) for line in f if line.startswith("VmRSS:"))
+    except (OSError, StopIteration, ValueError, IndexError):
+        return True
+    return maps > MAP_BUDGET or kib * 1024 > RESIDENT_BUDGET
 
 
 @pytest.fixture(autouse=True, scope="module")
 def _bounded_jax_caches():
-    """Empties JAX's caches after a test module where the process holds more than
-    MAP_BUDGET memory mappings (or where they cannot be counted)."""
+    """Empties JAX's caches after a test module where the process is over its budget of
+    memory mappings or resident memory (``_over_budget``)."""
     yield
-    maps = _memory_maps()
-    if maps is None or maps > MAP_BUDGET:
+    if _over_budget():
         jax.clear_caches()
 
 
