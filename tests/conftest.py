@@ -7,6 +7,8 @@ from __future__ import annotations
 import json
 import os
 import shutil
+import subprocess
+import sys
 import tempfile
 from pathlib import Path
 from typing import NamedTuple
@@ -77,7 +79,50 @@ def _on_duration(event, duration, **_):
 def pytest_configure(config):
     if not hasattr(config, "workerinput"):  # the controller (or the only process)
         os.environ["DIFFGZ_TEST_COMPILE_LOG"] = tempfile.mkdtemp(prefix="diffgz-compile-")
+        _warm_kernels()
     jax.monitoring.register_event_duration_secs_listener(_on_duration)
+
+
+_WARM = """
+import sys
+from diffgz.raster import kernel
+for name in sys.argv[1:]:
+    kernel.register(name)
+"""
+
+
+def _warm_kernels():
+    """Compiles the rasterizer's CPU kernels (``diffgz.raster.kernel``) into Numba's cache in
+    two processes at once, before the test processes start, where the cache does not hold
+    them (a fresh clone, or kernel.py edited since). Otherwise each test process, and each
+    command line or notebook kernel a test starts, compiles the kernels it calls itself, the
+    same ones at the same time: a fresh clone's fast tier took 139 s that way, and 106 s
+    after 13 s of this. A process that fails here changes nothing: the tests compile the
+    kernels as before."""
+    from diffgz.raster import kernel
+
+    if not kernel.available:
+        return
+    source = Path(kernel.__file__)
+    built = source.stat().st_mtime
+
+    def cached(name):  # Numba's index file of the handler, written since kernel.py was
+        stem = f"{source.stem}._{name.removeprefix(kernel.PREFIX)}-"
+        return any(
+            p.stat().st_mtime >= built for p in source.parent.glob(f"__pycache__/{stem}*.nbi")
+        )
+
+    cold = [name for name in kernel.target_names() if not cached(name)]
+    runs = [
+        subprocess.Popen([sys.executable, "-c", _WARM, *part], stdout=subprocess.DEVNULL)
+        for part in (cold[0::2], cold[1::2])  # float32 and float64, about even
+        if part
+    ]
+    for run in runs:
+        try:
+            run.wait(timeout=300)
+        except subprocess.TimeoutExpired:
+            run.kill()
 
 
 @pytest.hookimpl(hookwrapper=True)
