@@ -4,8 +4,10 @@ compilation cache the tests share. Tests take these as fixtures; nothing here is
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
+import pickle
 import shutil
 import subprocess
 import sys
@@ -104,13 +106,22 @@ def _warm_kernels():
     if not kernel.available:
         return
     source = Path(kernel.__file__)
-    built = source.stat().st_mtime
+    digest = hashlib.sha256(source.read_bytes()).digest()
 
-    def cached(name):  # Numba's index file of the handler, written since kernel.py was
+    def cached(name):
+        """Whether Numba's index of the handler holds code of this kernel.py: the index is
+        Numba's version, then (a sha256 of the source, the overloads), pickled."""
         stem = f"{source.stem}._{name.removeprefix(kernel.PREFIX)}-"
-        return any(
-            p.stat().st_mtime >= built for p in source.parent.glob(f"__pycache__/{stem}*.nbi")
-        )
+        for index in source.parent.glob(f"__pycache__/{stem}*.nbi"):
+            try:
+                with open(index, "rb") as f:
+                    pickle.load(f)  # Numba's version
+                    stamp, overloads = pickle.loads(f.read())
+            except Exception:  # another layout (another Numba): compile it to be sure
+                continue
+            if stamp == digest and overloads:
+                return True
+        return False
 
     cold = [name for name in kernel.target_names() if not cached(name)]
     runs = [
