@@ -98,9 +98,8 @@ def _warm_kernels():
     two processes at once, before the test processes start, where the cache does not hold
     them (a fresh clone, or kernel.py edited since). Otherwise each test process, and each
     command line or notebook kernel a test starts, compiles the kernels it calls itself, the
-    same ones at the same time: a fresh clone's fast tier took 139 s that way, and 106 s
-    after 13 s of this. A process that fails here changes nothing: the tests compile the
-    kernels as before."""
+    same ones at the same time (README, Tests: what this saves a fresh clone). A process
+    that fails here changes nothing: the tests compile the kernels as before."""
     from diffgz.raster import kernel
 
     if not kernel.available:
