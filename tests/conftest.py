@@ -108,19 +108,11 @@ def _warm_kernels():
     digest = hashlib.sha256(source.read_bytes()).digest()
 
     def cached(name):
-        """Whether Numba's index of the handler holds code of this kernel.py: the index is
-        Numba's version, then (a sha256 of the source, the overloads), pickled."""
         stem = f"{source.stem}._{name.removeprefix(kernel.PREFIX)}-"
-        for index in source.parent.glob(f"__pycache__/{stem}*.nbi"):
-            try:
-                with open(index, "rb") as f:
-                    pickle.load(f)  # Numba's version
-                    stamp, overloads = pickle.loads(f.read())
-            except Exception:  # another layout (another Numba): compile it to be sure
-                continue
-            if stamp == digest and overloads:
-                return True
-        return False
+        return any(
+            _numba_index_stamp(index) == digest
+            for index in source.parent.glob(f"__pycache__/{stem}*.nbi")
+        )
 
     cold = [name for name in kernel.target_names() if not cached(name)]
     runs = [
@@ -133,6 +125,21 @@ def _warm_kernels():
             run.wait(timeout=300)
         except subprocess.TimeoutExpired:
             run.kill()
+
+
+def _numba_index_stamp(index: Path) -> bytes | None:
+    """The source stamp in one of Numba's cache indexes (Numba's version, then the stamp, a
+    sha256 of the source, and the overloads, pickled), or None where the index holds no
+    overload or has another layout (another Numba: the kernels are then compiled anew)."""
+    try:
+        with open(index, "rb") as f:
+            pickle.load(f)  # Numba's version
+            stamp, overloads = pickle.loads(f.read())
+    except (OSError, EOFError, AttributeError, ImportError, TypeError, ValueError):
+        return None
+    except pickle.UnpicklingError:
+        return None
+    return stamp if overloads else None
 
 
 @pytest.hookimpl(hookwrapper=True)
