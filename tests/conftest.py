@@ -127,6 +127,18 @@ def _warm_kernels():
             run.kill()
 
 
+# What reading an index of another layout (another Numba) may raise.
+_UNREADABLE = (
+    OSError,
+    EOFError,
+    AttributeError,
+    ImportError,
+    TypeError,
+    ValueError,
+    pickle.PickleError,
+)
+
+
 def _numba_index_stamp(index: Path) -> bytes | None:
     """The source stamp in one of Numba's cache indexes (Numba's version, then the stamp, a
     sha256 of the source, and the overloads, pickled), or None where the index holds no
@@ -135,9 +147,7 @@ def _numba_index_stamp(index: Path) -> bytes | None:
         with open(index, "rb") as f:
             pickle.load(f)  # Numba's version
             stamp, overloads = pickle.loads(f.read())
-    except (OSError, EOFError, AttributeError, ImportError, TypeError, ValueError):
-        return None
-    except pickle.UnpicklingError:
+    except _UNREADABLE:
         return None
     return stamp if overloads else None
 
@@ -205,10 +215,11 @@ def course() -> Course:
 
 # A test process keeps JAX's caches from one module to the next (eager operations and programs
 # that several modules run are then compiled once) until its memory mappings or its resident
-# memory pass these. Every compiled program holds some mappings, and the kernel's per-process
-# limit (vm.max_map_count, 65530 here) is reached within a whole suite: test_soft alone adds
-# 30k, and with no limit the suite crashed inside XLA's compiler in test_stability. The caches
-# also hold the constants that traced functions close over (a test's meshes).
+# memory pass these. Every compiled program holds some mappings, against the kernel's limit
+# per process (vm.max_map_count, 65530 here): a suite that never emptied the caches once
+# crashed inside XLA's compiler in test_stability. With these budgets no module's end emptied
+# them in the runs of 2026-12-21 (a test process held at most 16.2k mappings and 2.9 GB). The
+# caches also hold the constants that traced functions close over (a test's meshes).
 MAP_BUDGET = 20_000
 RESIDENT_BUDGET = 4 << 30  # bytes
 
