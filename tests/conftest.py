@@ -81,7 +81,9 @@ def _on_duration(event, duration, **_):
 def pytest_configure(config):
     if not hasattr(config, "workerinput"):  # the controller (or the only process)
         os.environ["DIFFGZ_TEST_COMPILE_LOG"] = tempfile.mkdtemp(prefix="diffgz-compile-")
-        _warm_kernels()
+        workers = getattr(config.option, "numprocesses", None)  # pytest-xdist's -n, resolved
+        if isinstance(workers, int) and workers > 1:
+            _warm_kernels()
     jax.monitoring.register_event_duration_secs_listener(_on_duration)
 
 
@@ -95,11 +97,12 @@ for name in sys.argv[1:]:
 
 def _warm_kernels():
     """Compiles the rasterizer's CPU kernels (``diffgz.raster.kernel``) into Numba's cache in
-    two processes at once, before the test processes start, where the cache does not hold
-    them (a fresh clone, or kernel.py edited since). Otherwise each test process, and each
-    command line or notebook kernel a test starts, compiles the kernels it calls itself, the
-    same ones at the same time (README, Tests: what this saves a fresh clone). A process
-    that fails here changes nothing: the tests compile the kernels as before."""
+    two processes at once, before the test processes start (where there are several), where
+    the cache does not hold them (a fresh clone, or kernel.py edited since). Otherwise each
+    test process, and each command line or notebook kernel a test starts, compiles the
+    kernels it calls itself, the same ones at the same time (README, Tests: what this saves
+    a fresh clone). One test process (-n 0) compiles only those its tests call, once, as
+    before. A process that fails here changes nothing: the tests compile the kernels."""
     from diffgz.raster import kernel
 
     if not kernel.available:
