@@ -213,16 +213,23 @@ def test_listed_shading_at_every_size_is_dense_shading(monkeypatch):
             [[-50, -50, -2], [50, 50, -2], [-50, 50, -2]],
         ]
     )
-    walled = eqx.tree_at(
-        lambda s: (s.mesh.positions, s.mesh.normals),
-        sphere,
-        (
-            jnp.concatenate([sphere.mesh.positions, wall]),
-            jnp.concatenate(
-                [sphere.mesh.normals, jnp.broadcast_to(jnp.array([0.0, 0, 1]), wall.shape)]
+
+    def with_wall(scene, wall):
+        return eqx.tree_at(
+            lambda s: (s.mesh.positions, s.mesh.normals),
+            scene,
+            (
+                jnp.concatenate([scene.mesh.positions, wall]),
+                jnp.concatenate(
+                    [scene.mesh.normals, jnp.broadcast_to(jnp.array([0.0, 0, 1]), wall.shape)]
+                ),
             ),
-        ),
-    )
+        )
+
+    # The three scenes have the same triangles' shapes, so that each mode's programs are
+    # compiled once: the wall drawn behind the sphere, or moved behind the eye (not drawn).
+    walled = with_wall(sphere, wall)
+    sphere = with_wall(sphere, wall.at[..., 2].set(100.0))
     far = eqx.tree_at(lambda s: s.camera.position, sphere, jnp.array([0.0, 0.0, 40.0]))
     levels = set()
     for scene in (far, sphere, walled):
