@@ -153,8 +153,15 @@ LISTED_SIZES = (1 / 2, 3 / 2)
 LISTED_FROM = 128 * 256
 
 
-@jax.jit
-def shade(fragments: Fragments, scene: Scene) -> jax.Array:
+LISTINGS = ("auto", "always")
+
+
+def _check_listing(listing):
+    if listing not in LISTINGS:
+        raise DiffgzError(f"unknown listing {listing!r}: expected one of {', '.join(LISTINGS)}")
+
+
+def shade(fragments: Fragments, scene: Scene, *, listing: str = "auto") -> jax.Array:
     """The float image (H, W, 3) in [0, 1] from fragments and the scene's shading inputs.
 
     flat ("flat"): one colour per triangle, the lighting equation at its first vertex's
@@ -173,11 +180,22 @@ def shade(fragments: Fragments, scene: Scene) -> jax.Array:
     listed rows and per-light terms (``raster.fragments.LISTED_ROWS``,
     ``lighting.LIGHT_TERMS``): every value a branch keeps for the backward pass is an output
     of the switch, filled with zeros by the branches not taken.
+
+    listing: "auto" (above) or "always": listed whatever the image's size. Below
+    LISTED_FROM pixels that compiles about twice as long, and pays where a program runs many
+    times over a raster that leaves most slots empty (a pose fit: at 96 px, K = 8, the
+    teapot's soft value and gradient took 37.6 ms listed against 68.1 dense, 2026-12-22).
     """
+    _check_listing(listing)
+    return _shade_jit(fragments, scene, listing=listing)
+
+
+@functools.partial(jax.jit, static_argnames=("listing",))
+def _shade_jit(fragments: Fragments, scene: Scene, listing: str) -> jax.Array:
     if fragments.listed or scene.interp == "flat":
         return _shade(fragments, scene)
     H, W, K = fragments.tri.shape
-    if H * W < LISTED_FROM:
+    if listing == "auto" and H * W < LISTED_FROM:
         return _shade(fragments, scene)
     sizes = [padded_size(f * H * W) for f in LISTED_SIZES if f * H * W < H * W * K]
     branches = [functools.partial(_shade_rows, size=r) for r in sizes] + [_shade]
@@ -238,21 +256,26 @@ def render(
     K: int = DEFAULT_K,
     tile: int = DEFAULT_TILE,
     chunk: int | None = None,
+    listing: str = "auto",
 ) -> jax.Array:
     """The float image (H, W, 3) of a scene: ``shade(rasterize(scene, ...), scene)``, as one
     compiled program.
 
     In hard mode, ``display(render(scene))`` is the course's 12-bit display exactly. See
-    ``rasterize`` for the soft mode's sigma, gamma and K.
+    ``rasterize`` for the soft mode's sigma, gamma and K, and ``shade`` for listing.
     """
     sigma, gamma, K = _raster_args(scene, mode, sigma, gamma, K)
     _check_tile(tile, chunk)
-    return _render(scene, mode=mode, sigma=sigma, gamma=gamma, K=K, tile=tile, chunk=chunk)
+    _check_listing(listing)
+    return _render(
+        scene, mode=mode, sigma=sigma, gamma=gamma, K=K, tile=tile, chunk=chunk, listing=listing
+    )
 
 
-@functools.partial(jax.jit, static_argnames=_STATIC)
-def _render(scene: Scene, mode, sigma, gamma, K, tile, chunk):
-    return shade(_fragments(scene, mode, sigma, gamma, K, tile, chunk), scene)
+@functools.partial(jax.jit, static_argnames=(*_STATIC, "listing"))
+def _render(scene: Scene, mode, sigma, gamma, K, tile, chunk, listing):
+    fragments = _fragments(scene, mode, sigma, gamma, K, tile, chunk)
+    return shade(fragments, scene, listing=listing)
 
 
 @jax.jit

@@ -95,9 +95,13 @@ class Problem:
         raster moves (soft, or ``mode``)."""
         fitted = self.spec.apply(scene, q)
         if fragments is None:
+            # Listed whatever the size (``diffgz.shade``): a fit whose raster moves renders
+            # thousands of times, and most of its K slots are empty.
             if mode == "hard":
-                return diffgz.render(fitted)
-            return diffgz.render(fitted, "soft", sigma=data.sigma, gamma=data.gamma, K=self.K)
+                return diffgz.render(fitted, listing="always")
+            return diffgz.render(
+                fitted, "soft", sigma=data.sigma, gamma=data.gamma, K=self.K, listing="always"
+            )
         return diffgz.shade(fragments, fitted)
 
     def residual(self, q, data: Data):

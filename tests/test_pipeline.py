@@ -250,6 +250,32 @@ def test_listed_shading_at_every_size_is_dense_shading(monkeypatch):
 
 
 @pytest.mark.slow
+def test_listing_always_lists_below_listed_from_and_shades_the_same():
+    """listing="always" lists an image smaller than LISTED_FROM (a lax.switch over the listed
+    sizes in the program), with the image of the dense shading; other values are refused."""
+    from diffgz.errors import DiffgzError
+    from diffgz.pipeline import LISTED_FROM
+    from diffgz.presets import sphere_scene
+
+    scene = sphere_scene(8, 16, width=32, height=32)
+    assert 32 * 32 < LISTED_FROM
+    for mode in ("hard", "soft"):
+        frags = diffgz.rasterize(scene, mode)
+        auto = jax.make_jaxpr(lambda f: diffgz.shade(f, scene))(frags)
+        always = jax.make_jaxpr(lambda f: diffgz.shade(f, scene, listing="always"))(frags)
+        assert str(always).count("cond[") > str(auto).count("cond["), mode  # the switch
+        dense = np.asarray(diffgz.render(scene, mode))
+        listed = np.asarray(diffgz.render(scene, mode, listing="always"))
+        assert np.any(dense > 0)
+        np.testing.assert_allclose(listed, dense, atol=1e-6, err_msg=mode)
+    for bad in ("never", None, True):
+        with pytest.raises(DiffgzError, match="unknown listing"):
+            diffgz.render(scene, listing=bad)
+        with pytest.raises(DiffgzError, match="unknown listing"):
+            diffgz.shade(diffgz.rasterize(scene), scene, listing=bad)
+
+
+@pytest.mark.slow
 def test_listed_shading_gradients_carry_no_other_branchs_residuals(monkeypatch):
     """Reverse mode through the listed shading's lax.switch gives the dense shading's
     gradient at both listed levels, forward mode agrees with it, and the gradient's forward
