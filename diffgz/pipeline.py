@@ -183,8 +183,8 @@ def shade(fragments: Fragments, scene: Scene, *, listing: str = "auto") -> jax.A
 
     listing: "auto" (above) or "always": listed whatever the image's size. Below
     LISTED_FROM pixels that compiles about twice as long, and pays where a program runs many
-    times over a raster that leaves most slots empty (a pose fit: at 96 px, K = 8, the
-    teapot's soft value and gradient took 37.6 ms listed against 68.1 dense, 2026-12-22).
+    times over a raster that leaves most slots empty, as a pose fit's does (``fitting``
+    passes it; the README has the figures).
     """
     _check_listing(listing)
     return _shade_jit(fragments, scene, listing=listing)
