@@ -3,6 +3,7 @@ them to build their --help)."""
 
 INTERP_MODES = ("flat", "color", "normals")  # HW4's GZ_FLAT, GZ_COLOR (Gouraud), GZ_NORMALS (Phong)
 MODES = ("hard", "soft")
+LISTINGS = ("auto", "always")  # shading: listed rows by the image's size, or always
 DEFAULT_SIGMA = 0.5  # soft mode: coverage blur, pixels
 DEFAULT_GAMMA = 0.01  # soft mode: depth temperature, of the scene's depth range
 DEFAULT_K = 4  # soft mode: candidates kept per pixel

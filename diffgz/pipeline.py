@@ -28,7 +28,7 @@ from .raster import (
     rasterize_hard,
     rasterize_soft,
 )
-from .defaults import DEFAULT_GAMMA, DEFAULT_K, DEFAULT_SIGMA, MODES
+from .defaults import DEFAULT_GAMMA, DEFAULT_K, DEFAULT_SIGMA, LISTINGS, MODES
 from .scene import Scene
 from .safe import materialized
 from .lighting import LIGHT_TERMS, renormalize, shade_vertices
@@ -66,11 +66,15 @@ def _is_traced(tree) -> bool:
     return any(isinstance(x, jax.core.Tracer) for x in jax.tree_util.tree_leaves(tree))
 
 
+def _check_choice(name: str, value, choices):
+    if value not in choices:
+        raise DiffgzError(f"unknown {name} {value!r}: expected one of {', '.join(choices)}")
+
+
 def _raster_args(scene: Scene, mode: str, sigma, gamma, K):
     """Checked (sigma, gamma, K) for ``mode``: None, None, 1 in hard mode; sigma and gamma
     as arrays of the scene's dtype in soft mode (traced, so that a sweep compiles once)."""
-    if mode not in MODES:
-        raise DiffgzError(f"unknown mode {mode!r}: expected one of {', '.join(MODES)}")
+    _check_choice("mode", mode, MODES)
     for name in ("width", "height"):
         value = getattr(scene, name)
         if isinstance(value, bool) or not isinstance(value, numbers.Integral) or value < 1:
@@ -153,14 +157,6 @@ LISTED_SIZES = (1 / 2, 3 / 2)
 LISTED_FROM = 128 * 256
 
 
-LISTINGS = ("auto", "always")
-
-
-def _check_listing(listing):
-    if listing not in LISTINGS:
-        raise DiffgzError(f"unknown listing {listing!r}: expected one of {', '.join(LISTINGS)}")
-
-
 def shade(fragments: Fragments, scene: Scene, *, listing: str = "auto") -> jax.Array:
     """The float image (H, W, 3) in [0, 1] from fragments and the scene's shading inputs.
 
@@ -186,7 +182,7 @@ def shade(fragments: Fragments, scene: Scene, *, listing: str = "auto") -> jax.A
     times over a raster that leaves most slots empty, as a pose fit's does (``fitting``
     passes it; the README has the figures).
     """
-    _check_listing(listing)
+    _check_choice("listing", listing, LISTINGS)
     return _shade_jit(fragments, scene, listing=listing)
 
 
@@ -266,7 +262,7 @@ def render(
     """
     sigma, gamma, K = _raster_args(scene, mode, sigma, gamma, K)
     _check_tile(tile, chunk)
-    _check_listing(listing)
+    _check_choice("listing", listing, LISTINGS)
     return _render(
         scene, mode=mode, sigma=sigma, gamma=gamma, K=K, tile=tile, chunk=chunk, listing=listing
     )
@@ -275,7 +271,7 @@ def render(
 @functools.partial(jax.jit, static_argnames=(*_STATIC, "listing"))
 def _render(scene: Scene, mode, sigma, gamma, K, tile, chunk, listing):
     fragments = _fragments(scene, mode, sigma, gamma, K, tile, chunk)
-    return shade(fragments, scene, listing=listing)
+    return _shade_jit(fragments, scene, listing=listing)  # listing checked by render
 
 
 @jax.jit
