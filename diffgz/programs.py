@@ -57,16 +57,40 @@ def compiled(name: str, fn, *args, key=(), packages=()):
     state) needs no serialising; the caller knows their order.
 
     key: strings for what else shapes the program; packages: folders of other source
-    (besides this package's) that the program is traced from."""
+    (besides this package's) that the program is traced from. A second call for the same
+    program in this process returns the one it compiled (``READY_MAX``, ``clear``)."""
+    from .raster import kernel
+
     leaves, treedef = jax.tree_util.tree_flatten(args)
     leaves = _strong(leaves)
+    mine = (cache.active_dir(), name, kernel.available, jax.config.jax_enable_x64, treedef,
+            *(jax.typeof(a) for a in leaves), *key, *packages)  # fmt: skip
+    ready = _READY.pop(mine, None)
+    if ready is None:
 
-    def flat(*leaves):
-        return jax.tree_util.tree_leaves(fn(*jax.tree_util.tree_unflatten(treedef, leaves)))
+        def flat(*leaves):
+            return jax.tree_util.tree_leaves(fn(*jax.tree_util.tree_unflatten(treedef, leaves)))
 
-    program = _program(name, flat, leaves, treedef, key, packages) or jax.jit(flat)
-    ready = program.lower(*leaves).compile(compiler_options=compiler_options())
+        program = _program(name, flat, leaves, treedef, key, packages) or jax.jit(flat)
+        ready = program.lower(*leaves).compile(compiler_options=compiler_options())
+    _READY[mine] = ready  # the most recently used last
+    while len(_READY) > READY_MAX:
+        del _READY[next(iter(_READY))]
     return lambda *args: ready(*_strong(jax.tree_util.tree_leaves(args)))
+
+
+# The programs ``compiled`` made in this process, under what shapes them (what the key on
+# disk holds that can change within a process, and the folder they are kept in): a second
+# fit of a problem of the same shape (a report's next run, a test's) neither reads nor
+# compiles them again. Past READY_MAX the least recently used go; ``clear()`` empties it
+# (as jax.clear_caches() empties JAX's own).
+READY_MAX = 64
+_READY: dict = {}
+
+
+def clear() -> None:
+    """Forget the programs ``compiled`` made in this process."""
+    _READY.clear()
 
 
 def compact(scene, mode: str = "hard", **soft):

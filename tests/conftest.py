@@ -34,7 +34,7 @@ enable_compilation_cache()
 # the test processes, the notebooks' kernels and the command lines' processes run many of the
 # same small ones (eager operations above all), and reading one back is faster than compiling.
 jax.config.update("jax_persistent_cache_min_compile_time_secs", 0)
-from diffgz import data  # noqa: E402
+from diffgz import data, programs  # noqa: E402
 
 # The notebooks repeat work that these test modules do (notebook 04 is the stability suite
 # and the stiff fits, notebook 03 the reference fit, notebook 01 the course's renders): the
@@ -242,11 +242,13 @@ def _over_budget() -> bool:
 
 @pytest.fixture(autouse=True, scope="module")
 def _bounded_jax_caches():
-    """Empties JAX's caches after a test module where the process is over its budget of
-    memory mappings or resident memory (``_over_budget``)."""
+    """Empties JAX's caches (and the fits' programs, ``diffgz.programs.clear``) after a test
+    module where the process is over its budget of memory mappings or resident memory
+    (``_over_budget``)."""
     yield
     if _over_budget():
         jax.clear_caches()
+        programs.clear()
 
 
 @pytest.fixture

@@ -122,11 +122,12 @@ def test_programs_are_read_back_without_tracing(tmp_path, monkeypatch):
 
 @pytest.mark.slow
 def test_a_fits_programs_are_read_back_without_tracing(tmp_path, monkeypatch):
-    """A second fit of the same problem (a second README fit) reads its solver steps, its
-    Jacobian program (which LM's steps call) and its analysis back
-    (``diffgz.programs.compiled``): nothing is traced, the fit is the same iterate for
-    iterate, and no program (not LM's, with its LAPACK calls) was left out."""
-    from diffgz import cache
+    """A second fit of the same problem takes the programs the first compiled, in the same
+    process; in another (a second README fit) it reads its solver steps, its Jacobian
+    program (which LM's steps call) and its analysis back (``diffgz.programs.compiled``):
+    nothing is traced, the fit is the same iterate for iterate, and no program (not LM's,
+    with its LAPACK calls) was left out."""
+    from diffgz import cache, programs
     from diffgz.presets import default_scene
     from fitting.problem import Problem, build_problem, synthetic_target
     from fitting.solvers import solve
@@ -150,7 +151,13 @@ def test_a_fits_programs_are_read_back_without_tracing(tmp_path, monkeypatch):
     assert all("ffi_targets" in r for r in records), records  # none noted as not exportable
     n_traced = len(traced)
     assert n_traced > 0
+    looked_up, lookup = [], programs._program
+    monkeypatch.setattr(programs, "_program", lambda *a: looked_up.append(a[0]) or lookup(*a))
+    again = fit()  # this process's programs: none looked up on disk, none traced
+    assert looked_up == [] and len(traced) == n_traced and again.q.tolist() == first.q.tolist()
+    programs.clear()  # as a second process: read back from the folder
     second = fit()
+    assert {"fit-init", "fit-step", "fit-jacobian", "fit-linearised"} <= set(looked_up)
     assert len(traced) == n_traced  # read back: the residual was not traced again
     assert [h["loss"] for h in second.history] == [h["loss"] for h in first.history]
     np.testing.assert_array_equal(second.q, first.q)
@@ -171,6 +178,7 @@ def test_kept_compact_raster_is_the_compact_raster(mode, tmp_path, monkeypatch):
     soft = dict(sigma=0.5, gamma=0.01, K=4) if mode == "soft" else {}
     want = diffgz.compact(diffgz.rasterize(scene, mode, **soft))
     for _ in range(2):  # exported, then read back
+        programs.clear()  # from the folder, not this process's
         got = programs.compact(scene, mode, **soft)
         assert got.layout == want.layout and got.image_shape == want.image_shape == (32, 40)
         assert jax.tree_util.tree_structure(got) == jax.tree_util.tree_structure(want)
