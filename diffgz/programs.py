@@ -82,9 +82,10 @@ def compiled(name: str, fn, *args, key=(), packages=()):
 # The programs ``compiled`` made in this process, under what shapes them (what the key on
 # disk holds that can change within a process, and the folder they are kept in): a second
 # fit of a problem of the same shape (a report's next run, a test's) neither reads nor
-# compiles them again. Past READY_MAX the least recently used go; ``clear()`` empties it
-# (as jax.clear_caches() empties JAX's own).
-READY_MAX = 64
+# compiles them again. Past READY_MAX the least recently used go (each holds about 150
+# memory mappings and 1 to 5 MB: the quick report kept 26 of them in 3500 more mappings and
+# 84 MB more); ``clear()`` empties it (as jax.clear_caches() empties JAX's own).
+READY_MAX = 16
 _READY: dict = {}
 
 

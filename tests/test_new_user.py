@@ -120,6 +120,31 @@ def test_programs_are_read_back_without_tracing(tmp_path, monkeypatch):
     assert traced == [24, 24, 16, 24]
 
 
+def test_a_process_keeps_the_programs_it_used_last(monkeypatch):
+    """``programs.compiled`` returns the program it compiled for the same name and shapes,
+    keeps the READY_MAX used last (the oldest go first), and ``clear`` forgets them."""
+    from diffgz import cache, programs
+
+    monkeypatch.setitem(cache._state, "dir", None)  # in memory only
+    monkeypatch.setattr(programs, "READY_MAX", 2)
+    programs.clear()
+    traced = []
+
+    def make(n):
+        return programs.compiled(f"add-{n}", lambda x: traced.append(n) or x + n, jnp.float32(0))
+
+    assert [float(make(n)(jnp.float32(1))[0]) for n in (1, 2, 1)] == [2.0, 3.0, 2.0]
+    assert traced == [1, 2]  # the second add-1: the program compiled first
+    make(3)  # add-2, used longest ago, goes
+    assert len(programs._READY) == 2 and traced == [1, 2, 3]
+    make(1), make(2)
+    assert traced == [1, 2, 3, 2]
+    programs.clear()
+    make(1)
+    assert traced == [1, 2, 3, 2, 1] and len(programs._READY) == 1
+    programs.clear()
+
+
 @pytest.mark.slow
 def test_a_fits_programs_are_read_back_without_tracing(tmp_path, monkeypatch):
     """A second fit of the same problem takes the programs the first compiled, in the same
